@@ -1,1 +1,30 @@
+"""The RSDS client library: list skills, query velocities, execute skills, train.
 
+    from clients import SkillClient
+    with SkillClient() as client:
+        xdot = client.velocity("geodesic", [0.4, 0.1, 0.3, 1, 0, 0, 0])
+
+Imports no torch and no PyBullet.
+"""
+
+from clients.errors import (
+    InvalidRequest,
+    RemoteError,
+    RequestTimeout,
+    RSDSError,
+    ServiceUnavailable,
+    SkillNotFound,
+)
+from clients.skill_client import SkillClient, SkillInfo, SkillSummary
+
+__all__ = [
+    "InvalidRequest",
+    "RSDSError",
+    "RemoteError",
+    "RequestTimeout",
+    "ServiceUnavailable",
+    "SkillClient",
+    "SkillInfo",
+    "SkillNotFound",
+    "SkillSummary",
+]

@@ -1,0 +1,195 @@
+"""SkillClient: the user's handle on the skill server (and, through it, the whole stack).
+
+It imports no torch and no PyBullet: a robot's control PC needs only numpy, msgpack and zenoh.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from clients.errors import InvalidRequest, RSDSError, RequestTimeout, ServiceUnavailable, error_for
+from services.protocol import Keys, decode, decode_array, encode, encode_array, parse_error
+from services.protocol.config import key_prefix, zenoh_config
+from services.protocol.keys import check_name
+
+DEFAULT_TIMEOUT = 2.0  # s, for every call unless given
+
+
+@dataclass(frozen=True)
+class SkillSummary:
+    name: str
+    model_version: int
+    manifold: str
+    ambient_dim: int
+
+
+@dataclass(frozen=True)
+class SkillInfo:
+    """What a server says of one skill. ``attractor`` is in ambient coordinates."""
+
+    name: str
+    model_version: int
+    manifold: dict
+    manifold_name: str
+    ambient_dim: int
+    dim: int
+    attractor: np.ndarray
+    kind: str
+    metadata: dict
+
+
+class SkillClient:
+    """Connects to the RSDS services over Zenoh.
+
+    Use as a context manager (``with SkillClient() as c:``) or call :meth:`close`.
+
+    Args:
+        endpoint: e.g. ``"tcp/127.0.0.1:7447"``; default from the config file.
+        config: path of a json5 Zenoh config; default ``$RSDS_ZENOH_CONFIG`` or the packaged one.
+        prefix: key prefix; default ``$RSDS_PREFIX`` or ``rsds``.
+        timeout: default timeout in seconds of every call.
+    """
+
+    def __init__(self, *, endpoint: str | None = None, config: str | None = None,
+                 prefix: str | None = None, timeout: float = DEFAULT_TIMEOUT):
+        self.timeout = _check_timeout(timeout)
+        self.keys = Keys(prefix or key_prefix())
+        self._session = zenoh.open(zenoh_config(role="client", endpoint=endpoint, path=config))
+        self._queriers: dict[str, Any] = {}
+
+    # -- lifetime -----------------------------------------------------------------------
+    def __enter__(self) -> "SkillClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if not self._session.is_closed():
+            self._session.close()
+
+    @property
+    def session(self) -> zenoh.Session:
+        return self._session
+
+    # -- skills -------------------------------------------------------------------------
+    def skills(self, *, timeout: float | None = None) -> list[SkillSummary]:
+        """Every skill hosted by any reachable skill server (the newest version of each)."""
+        replies = self._request(self.keys.skills(), {}, timeout, every=True)
+        best: dict[str, SkillSummary] = {}
+        for msg in replies:
+            for s in msg.get("skills", []):
+                item = SkillSummary(str(s["name"]), int(s["model_version"]), str(s["manifold"]), int(s["ambient_dim"]))
+                if item.name not in best or item.model_version > best[item.name].model_version:
+                    best[item.name] = item
+        return [best[n] for n in sorted(best)]
+
+    def info(self, name: str, *, timeout: float | None = None) -> SkillInfo:
+        msg = self._request(self.keys.info(_skill_name(name)), {}, timeout)
+        return SkillInfo(
+            name=msg["skill"], model_version=int(msg["model_version"]), manifold=msg["manifold"],
+            manifold_name=msg["manifold_name"], ambient_dim=int(msg["ambient_dim"]), dim=int(msg["dim"]),
+            attractor=decode_array(msg["attractor"], "attractor").copy(), kind=msg["kind"],
+            metadata=dict(msg.get("metadata", {})),
+        )
+
+    def velocity(self, name: str, x, *, timeout: float | None = None, with_version: bool = False):
+        """Desired velocity of skill ``name`` at state(s) ``x``.
+
+        x: (n,) or (N, n) array of ambient coordinates (for a pose: metres and a unit
+        quaternion (x, y, z, w)). Returns an array of the same shape; with ``with_version``,
+        ``(xdot, model_version)``.
+        """
+        key = self.keys.velocity(_skill_name(name))
+        states = _as_states(x)
+        msg = self._request(key, {"x": encode_array(states)}, timeout)
+        xdot = decode_array(msg["xdot"], "xdot")
+        if xdot.shape != states.shape:
+            raise RSDSError(f"server answered shape {xdot.shape} for states of shape {states.shape}")
+        xdot = xdot.reshape(np.shape(x)) if np.ndim(x) == 1 else xdot.copy()
+        return (xdot, int(msg["model_version"])) if with_version else xdot
+
+    # -- services -----------------------------------------------------------------------
+    def services(self, *, timeout: float | None = None) -> dict[str, list[str]]:
+        """Live services by name (from their liveliness tokens): {service: [instance, ...]}."""
+        out: dict[str, list[str]] = {}
+        for reply in self._session.liveliness().get(self.keys.alive_any(), timeout=self._timeout(timeout)):
+            if reply.ok is None:
+                continue
+            parts = str(reply.ok.key_expr).split("/")
+            out.setdefault(parts[-2], []).append(parts[-1])
+        return out
+
+    def wait_for(self, *services: str, timeout: float = 30.0) -> None:
+        """Block until every named service (default: the skill server) is alive."""
+        wanted = services or ("skill_server",)
+        deadline = time.monotonic() + timeout
+        while True:
+            alive = self.services(timeout=min(1.0, self.timeout))
+            missing = [s for s in wanted if s not in alive]
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise ServiceUnavailable(f"not alive after {timeout:.0f} s: {', '.join(missing)}")
+            time.sleep(0.1)
+
+    # -- transport ----------------------------------------------------------------------
+    def _timeout(self, timeout: float | None) -> float:
+        return self.timeout if timeout is None else _check_timeout(timeout)
+
+    def _request(self, key: str, msg: dict, timeout: float | None, *, every: bool = False):
+        """One query; the first successful reply (or all of them with ``every``)."""
+        payload = encode(msg)
+        target = zenoh.QueryTarget.ALL if every else zenoh.QueryTarget.BEST_MATCHING
+        replies = self._session.get(key, payload=payload, timeout=self._timeout(timeout), target=target)
+        oks, errors = [], []
+        for reply in replies:
+            if reply.ok is not None:
+                try:
+                    oks.append(decode(reply.ok.payload.to_bytes()))
+                except ValueError as exc:
+                    errors.append(RSDSError(f"unreadable reply from {key}: {exc}"))
+                    continue
+                if not every:
+                    break
+            else:
+                errors.append(error_for(*parse_error(reply.err.payload.to_bytes())))
+        if every:
+            if not oks and errors and not all(isinstance(e, RequestTimeout) for e in errors):
+                raise errors[0]
+            return oks
+        if oks:
+            return oks[0]
+        if errors:
+            raise errors[0]
+        raise ServiceUnavailable(f"no service answers {key}")
+
+
+def _check_timeout(timeout) -> float:
+    if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not (0 < timeout < 3600):
+        raise InvalidRequest(f"timeout must be a number of seconds in (0, 3600), got {timeout!r}")
+    return float(timeout)
+
+
+def _skill_name(name: str) -> str:
+    try:
+        return check_name("skill", name)
+    except ValueError as exc:
+        raise InvalidRequest(str(exc)) from None
+
+
+def _as_states(x) -> np.ndarray:
+    try:
+        states = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidRequest(f"states must be numeric: {exc}") from None
+    if states.ndim == 1:
+        states = states[None, :]
+    if states.ndim != 2:
+        raise InvalidRequest(f"states must have shape (n,) or (N, n), got {states.shape}")
+    return np.ascontiguousarray(states)

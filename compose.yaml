@@ -1,0 +1,33 @@
+# The RSDS services, in Compose Specification format.
+#
+#   docker compose up          runs them in containers (where Docker exists)
+#   rsds up [--detach]         runs the same services as local processes under supervisor
+#
+# All services share the host network: they talk over Zenoh on loopback endpoints
+# (services/protocol/zenoh.json5), and find each other through liveliness, so start order is free.
+# `rsds up` reads `command`, `environment` and `restart` from this file; `healthcheck` is used by
+# `docker compose` and, locally, by `rsds status`.
+name: rsds
+
+x-service: &service
+  build: .
+  image: rsds:latest
+  network_mode: host
+  working_dir: /app
+  volumes:
+    - ./var:/app/var
+  restart: unless-stopped
+
+services:
+  skill-server:
+    <<: *service
+    command: ["rsds", "serve", "skill-server"]
+    environment:
+      RSDS_MODELS: "var/models:skills/shipped"
+      RSDS_LOG_LEVEL: "INFO"
+    healthcheck:
+      test: ["CMD", "rsds", "health", "skill_server"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 20s

@@ -1,0 +1,103 @@
+"""Zenoh key expressions, in one place (DESIGN.md section 3).
+
+All keys live under one prefix (default ``rsds``), so several robots or labs can share one Zenoh
+network by choosing different prefixes.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+DEFAULT_PREFIX = "rsds"
+
+# A name that is safe as one key-expression chunk: no '/', no wildcards, no '$'.
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
+
+
+def check_name(kind: str, name: str) -> str:
+    """Return ``name`` if it can be one key chunk, else raise ValueError saying why."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(
+            f"invalid {kind} name {name!r}: use 1-64 characters of letters, digits, '_', '-', '.'"
+            " (not starting with '-' or '.')"
+        )
+    return name
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions under one prefix."""
+
+    prefix: str = DEFAULT_PREFIX
+
+    def __post_init__(self):
+        if not self.prefix or any(c in self.prefix for c in "*$#?") or self.prefix.endswith("/"):
+            raise ValueError(f"invalid key prefix {self.prefix!r}")
+
+    # skill server
+    def skills(self) -> str:
+        return f"{self.prefix}/skills"
+
+    def velocity(self, skill: str) -> str:
+        return f"{self.prefix}/skill/{check_name('skill', skill)}/velocity"
+
+    def info(self, skill: str) -> str:
+        return f"{self.prefix}/skill/{check_name('skill', skill)}/info"
+
+    def velocity_any(self) -> str:
+        return f"{self.prefix}/skill/*/velocity"
+
+    def info_any(self) -> str:
+        return f"{self.prefix}/skill/*/info"
+
+    # model publication
+    def model(self, skill: str) -> str:
+        return f"{self.prefix}/model/{check_name('skill', skill)}"
+
+    def model_any(self) -> str:
+        return f"{self.prefix}/model/*"
+
+    def model_fetch(self, skill: str) -> str:
+        """Queryable of a model store: answers with the newest ``.rsds`` file of a skill."""
+        return f"{self.prefix}/store/{check_name('skill', skill)}"
+
+    def model_fetch_any(self) -> str:
+        return f"{self.prefix}/store/*"
+
+    # trainer
+    def train(self) -> str:
+        return f"{self.prefix}/train"
+
+    def train_progress(self, job: str) -> str:
+        return f"{self.prefix}/train/{check_name('job', job)}/progress"
+
+    def train_cancel(self, job: str) -> str:
+        return f"{self.prefix}/train/{check_name('job', job)}/cancel"
+
+    def train_any_cancel(self) -> str:
+        return f"{self.prefix}/train/*/cancel"
+
+    # robot (simulator service)
+    def robot(self, robot: str, leaf: str) -> str:
+        return f"{self.prefix}/robot/{check_name('robot', robot)}/{leaf}"
+
+    def goal(self, robot: str, goal_id: str, leaf: str) -> str:
+        return (
+            f"{self.prefix}/robot/{check_name('robot', robot)}/goal/"
+            f"{check_name('goal', goal_id)}/{leaf}"
+        )
+
+    # liveliness
+    def alive(self, service: str, instance: str) -> str:
+        return f"{self.prefix}/alive/{check_name('service', service)}/{check_name('instance', instance)}"
+
+    def alive_any(self, service: str | None = None) -> str:
+        if service is None:
+            return f"{self.prefix}/alive/**"
+        return f"{self.prefix}/alive/{check_name('service', service)}/*"
+
+    def name_at(self, key: str, index: int) -> str:
+        """The chunk at ``index`` after the prefix, e.g. the skill of ``rsds/skill/<s>/velocity``."""
+        rest = str(key)[len(self.prefix) + 1 :]
+        return rest.split("/")[index]

@@ -1,0 +1,126 @@
+"""msgpack message schemas with a schema version; arrays as ``{dtype, shape, data}``.
+
+Every payload is a msgpack map with ``"v": SCHEMA_VERSION``. Arrays travel as little-endian
+raw bytes with their dtype and shape, never pickled. Decoding validates before it trusts:
+a malformed payload raises :class:`ProtocolError` naming the problem.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from services.protocol.errors import ErrorCode, ProtocolError
+
+SCHEMA_VERSION = 1
+MAX_BATCH = 10_000  # states per velocity query
+MAX_PAYLOAD_BYTES = 64 * 1024 * 1024  # a whole model file fits; anything bigger is refused
+
+# dtypes allowed on the wire (little-endian); anything else is refused by name.
+_DTYPES = {"<f8": np.float64, "<f4": np.float32, "<i8": np.int64, "<i4": np.int32, "|u1": np.uint8}
+
+
+def encode_array(a: np.ndarray) -> dict:
+    """Encode an array as ``{dtype, shape, data}`` (little-endian, C order)."""
+    a = np.asarray(a)
+    le = a.dtype.newbyteorder("<") if a.dtype.byteorder not in ("|", "<") else a.dtype
+    a = np.ascontiguousarray(a, dtype=le)
+    if a.dtype.str not in _DTYPES:
+        raise ValueError(f"dtype {a.dtype} cannot travel; use one of {sorted(_DTYPES)}")
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def decode_array(obj: Any, field: str = "array") -> np.ndarray:
+    """Decode ``{dtype, shape, data}``; raise ProtocolError(MALFORMED) naming the field."""
+    if not isinstance(obj, dict):
+        raise ProtocolError(ErrorCode.MALFORMED, f"{field}: expected an array map {{dtype, shape, data}}")
+    dtype, shape, data = obj.get("dtype"), obj.get("shape"), obj.get("data")
+    if dtype not in _DTYPES:
+        raise ProtocolError(
+            ErrorCode.MALFORMED, f"{field}: dtype {dtype!r} not allowed; use one of {sorted(_DTYPES)}"
+        )
+    if (
+        not isinstance(shape, (list, tuple))
+        or len(shape) > 8
+        or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape)
+    ):
+        raise ProtocolError(ErrorCode.MALFORMED, f"{field}: shape must be a list of non-negative ints")
+    if not isinstance(data, (bytes, bytearray)):
+        raise ProtocolError(ErrorCode.MALFORMED, f"{field}: data must be bytes")
+    expected = math.prod(shape) * np.dtype(_DTYPES[dtype]).itemsize
+    if len(data) != expected:
+        raise ProtocolError(
+            ErrorCode.MALFORMED,
+            f"{field}: {len(data)} bytes do not fit dtype {dtype} and shape {list(shape)} ({expected} bytes)",
+        )
+    return np.frombuffer(data, dtype=_DTYPES[dtype]).reshape(shape)
+
+
+def encode(msg: dict) -> bytes:
+    """Pack a message map, adding the schema version."""
+    return msgpack.packb({"v": SCHEMA_VERSION, **msg}, use_bin_type=True)
+
+
+def decode(payload: bytes | bytearray | memoryview, required: tuple[str, ...] = ()) -> dict:
+    """Unpack and check a message map: msgpack, a map, our schema version, required fields."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(ErrorCode.MALFORMED, f"payload of {len(payload)} bytes is too large")
+    try:
+        msg = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types; all mean the same thing here
+        raise ProtocolError(ErrorCode.MALFORMED, f"payload is not valid msgpack ({type(exc).__name__})") from None
+    if not isinstance(msg, dict):
+        raise ProtocolError(ErrorCode.MALFORMED, "payload must be a msgpack map")
+    v = msg.get("v")
+    if v != SCHEMA_VERSION:
+        raise ProtocolError(
+            ErrorCode.UNSUPPORTED_VERSION,
+            f"schema version {v!r} is not supported; this service speaks version {SCHEMA_VERSION}",
+        )
+    missing = [k for k in required if k not in msg]
+    if missing:
+        raise ProtocolError(ErrorCode.MALFORMED, f"missing field(s): {', '.join(missing)}")
+    return msg
+
+
+def error_payload(code: ErrorCode, message: str) -> bytes:
+    """The payload of an error reply."""
+    return encode({"code": ErrorCode(code).value, "message": message})
+
+
+def parse_error(payload: bytes) -> tuple[str, str]:
+    """(code, message) of an error reply; Zenoh's own errors (e.g. 'Timeout') map to codes too."""
+    try:
+        msg = msgpack.unpackb(bytes(payload), raw=False)
+        if isinstance(msg, dict) and "code" in msg:
+            return str(msg["code"]), str(msg.get("message", ""))
+    except Exception:
+        pass
+    text = bytes(payload).decode("utf-8", "replace")
+    if text.strip().lower() == "timeout":
+        return "timeout", "the request timed out"
+    return ErrorCode.INTERNAL.value, text
+
+
+def get_float(msg: dict, field: str, *, default: float | None = None, low: float = -math.inf,
+              high: float = math.inf) -> float:
+    """A finite float field within [low, high], or ProtocolError(INVALID_ARGUMENT)."""
+    value = msg.get(field, default)
+    if value is None:
+        raise ProtocolError(ErrorCode.MALFORMED, f"missing field: {field}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProtocolError(ErrorCode.MALFORMED, f"{field} must be a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value) or not (low <= value <= high):
+        raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"{field}={value} must be finite and in [{low}, {high}]")
+    return value
+
+
+def get_str(msg: dict, field: str, default: str | None = None) -> str:
+    value = msg.get(field, default)
+    if not isinstance(value, str):
+        raise ProtocolError(ErrorCode.MALFORMED, f"{field} must be a string")
+    return value

@@ -1,0 +1,150 @@
+"""What every service process shares: the session, liveliness, query workers, shutdown.
+
+Zenoh runs callbacks on its own threads, so no service does real work inside one: each
+queryable is a FIFO channel drained by a worker thread of ours. Every query is answered (a
+reply or an error reply) and then dropped, so a caller never waits for a final reply that never
+comes. A handler's exception becomes an error reply; the service keeps serving.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import uuid
+from contextlib import contextmanager
+from typing import Callable, Iterator
+
+import zenoh
+
+from services.protocol import ErrorCode, Keys, ProtocolError, encode, error_payload
+from services.protocol.config import key_prefix, zenoh_config
+
+log = logging.getLogger("rsds")
+
+MSGPACK = zenoh.Encoding("application/msgpack")
+
+Handler = Callable[[zenoh.Query], dict]
+
+
+def setup_logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def instance_id() -> str:
+    return uuid.uuid4().hex[:12]
+
+
+def reply_ok(query: zenoh.Query, msg: dict) -> None:
+    query.reply(query.key_expr, encode(msg), encoding=MSGPACK)
+
+
+def reply_error(query: zenoh.Query, code: ErrorCode, message: str) -> None:
+    query.reply_err(error_payload(code, message), encoding=MSGPACK)
+
+
+def payload_of(query: zenoh.Query) -> bytes:
+    """The request payload, or ProtocolError when a query carries none."""
+    if query.payload is None:
+        raise ProtocolError(ErrorCode.MALFORMED, "request has no payload (expected a msgpack map)")
+    return query.payload.to_bytes()
+
+
+def answer(query: zenoh.Query, handler: Handler) -> None:
+    """Run ``handler`` for one query and always reply and drop it."""
+    try:
+        try:
+            reply_ok(query, handler(query))
+        except ProtocolError as exc:
+            reply_error(query, exc.code, exc.message)
+        except Exception as exc:  # a bug must not kill the service; the caller learns of it
+            log.exception("handler failed for %s", query.key_expr)
+            reply_error(query, ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}")
+    except Exception:  # the caller may be gone (e.g. timed out); nothing left to tell it
+        log.debug("could not reply to %s", query.key_expr, exc_info=True)
+    finally:
+        query.drop()
+
+
+class QueryWorker:
+    """A queryable whose queries a dedicated thread answers, one at a time, in arrival order."""
+
+    def __init__(self, session: zenoh.Session, key: str, handler: Handler, *, complete: bool = False,
+                 capacity: int = 4096, name: str | None = None):
+        self.key = key
+        self._handler = handler
+        self._queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity), complete=complete)
+        self._channel = self._queryable.handler
+        self._thread = threading.Thread(target=self._run, name=name or f"query:{key}", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                query = self._channel.recv()
+            except zenoh.ZError:  # channel closed: the queryable was undeclared
+                return
+            answer(query, self._handler)
+
+    def close(self, timeout: float = 2.0) -> None:
+        try:
+            self._queryable.undeclare()
+        except Exception:
+            log.debug("undeclare failed for %s", self.key, exc_info=True)
+        self._thread.join(timeout)
+
+
+class Service:
+    """A service process: one Zenoh session, a liveliness token, workers, a stop event."""
+
+    def __init__(self, name: str, *, prefix: str | None = None, conf: zenoh.Config | None = None):
+        self.name = name
+        self.keys = Keys(prefix or key_prefix())
+        self.instance = instance_id()
+        self._conf = conf if conf is not None else zenoh_config(role="service")
+        self.stop_event = threading.Event()
+        self._closers: list[Callable[[], None]] = []
+        self.session: zenoh.Session | None = None
+
+    def __enter__(self) -> "Service":
+        self.session = zenoh.open(self._conf)
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name, self.instance))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for close in reversed(self._closers):
+            try:
+                close()
+            except Exception:
+                log.debug("close failed", exc_info=True)
+        try:
+            self._token.undeclare()
+        finally:
+            self.session.close()
+
+    def serve(self, key: str, handler: Handler, *, complete: bool = False) -> QueryWorker:
+        worker = QueryWorker(self.session, key, handler, complete=complete)
+        self._closers.append(worker.close)
+        return worker
+
+    def on_close(self, fn: Callable[[], None]) -> None:
+        self._closers.append(fn)
+
+    def install_signal_handlers(self) -> None:
+        """SIGTERM and SIGINT set the stop event, so ``wait()`` returns and sessions close."""
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: self.stop_event.set())
+
+    def wait(self) -> None:
+        while not self.stop_event.wait(0.5):
+            pass
+
+
+@contextmanager
+def running(service: Service) -> Iterator[Service]:
+    with service:
+        service.install_signal_handlers()
+        log.info("%s %s up (prefix %s)", service.name, service.instance, service.keys.prefix)
+        yield service
+    log.info("%s %s down", service.name, service.instance)

@@ -1,0 +1,187 @@
+"""The skills a server hosts: loading from model directories, validation, hot swap.
+
+A skill is a name bound to one model version. Replacing the binding is one reference
+assignment, so a query that has looked its skill up keeps using that model to the end: a swap
+always happens between two queries, never inside one.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import models
+from models.manifolds import Product, Euclidean, Sphere
+from services.protocol import MAX_BATCH, ErrorCode, ProtocolError
+from services.protocol.keys import check_name
+
+log = logging.getLogger("rsds.skill_server")
+
+# States may come from float32 clients or a robot's sensors: a sphere factor within this of unit
+# norm is accepted (and projected back on the manifold); further off it is refused.
+ON_MANIFOLD_ATOL = 1e-4
+
+BUILTIN_ATTRACTOR = np.array([0.5, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0])  # hand down, (x, y, z, w)
+
+
+def pose_manifold() -> Product:
+    """R^3 x S^3: a position in metres and a unit quaternion (x, y, z, w)."""
+    return Product(Euclidean(3), Sphere(3))
+
+
+def builtin_skills() -> dict[str, object]:
+    """Skills every server hosts before any model is trained: the geodesic field on R^3 x S^3.
+
+    It is the RSDS latent system with the identity diffeomorphism, a true stable DS toward
+    ``BUILTIN_ATTRACTOR``; goal shifts move it anywhere.
+    """
+    attractor = torch.as_tensor(BUILTIN_ATTRACTOR, dtype=torch.float64)
+    model = models.RSDS.geodesic(pose_manifold(), attractor)
+    model.metadata.update({"skill": "geodesic", "version": 1, "description": "geodesic field toward the attractor"})
+    return {"geodesic": model}
+
+
+@dataclass(frozen=True)
+class HostedSkill:
+    """One model version served under a skill name."""
+
+    name: str
+    model: object
+    version: int
+    source: str
+    attractor: np.ndarray = field(repr=False)
+    ambient_dim: int = 0
+
+    @classmethod
+    def of(cls, name: str, model, version: int, source: str) -> "HostedSkill":
+        attractor = model.attractor.detach().cpu().numpy().astype(np.float64)
+        return cls(name, model, int(version), source, attractor, int(model.manifold.ambient_dim))
+
+    def check_states(self, x: np.ndarray) -> np.ndarray:
+        """Validate a batch of states at the boundary; return it as (N, n) float64."""
+        if x.dtype not in (np.float64, np.float32):
+            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"states must be float32 or float64, got {x.dtype}")
+        if x.ndim == 1:
+            x = x[None, :]
+        if x.ndim != 2:
+            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"states must have shape (N, {self.ambient_dim}), got {list(x.shape)}")
+        n_states, dim = x.shape
+        if dim != self.ambient_dim:
+            raise ProtocolError(
+                ErrorCode.INVALID_ARGUMENT,
+                f"skill {self.name!r} lives on {self.model.manifold} with {self.ambient_dim} coordinates; got {dim}",
+            )
+        if n_states == 0:
+            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, "empty batch: send at least one state")
+        if n_states > MAX_BATCH:
+            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"batch of {n_states} states exceeds the limit of {MAX_BATCH}")
+        if not np.isfinite(x).all():
+            bad = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
+            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"state {bad} contains NaN or Inf")
+        xt = torch.from_numpy(np.array(x, dtype=np.float64))
+        reason = self.model.manifold.check_point(xt, atol=ON_MANIFOLD_ATOL)
+        if reason:
+            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"state off {self.model.manifold}: {reason}")
+        return self.model.manifold.projx(xt).numpy()
+
+    def velocity(self, x: np.ndarray) -> np.ndarray:
+        """Velocities (N, n) at validated states (N, n)."""
+        with torch.no_grad():
+            return self.model.velocity(torch.from_numpy(x)).numpy()
+
+    def info(self) -> dict:
+        meta = {k: v for k, v in self.model.metadata.items() if k not in ("loss_history",)}
+        return {
+            "skill": self.name,
+            "model_version": self.version,
+            "manifold": self.model.manifold.spec(),
+            "manifold_name": str(self.model.manifold),
+            "ambient_dim": self.ambient_dim,
+            "dim": int(self.model.manifold.dim),
+            "attractor": self.attractor,
+            "kind": type(self.model).__name__,
+            "source": self.source,
+            "metadata": meta,
+        }
+
+
+_VERSION_FILE = re.compile(r"^(\d+)\.rsds$")
+
+
+def _name_and_version(path: Path, model) -> tuple[str, int]:
+    """A file's skill name and version: from its metadata, else from ``<skill>/<version>.rsds``
+    (the model store's layout) or ``<skill>.rsds`` (version 1)."""
+    meta = model.metadata
+    match = _VERSION_FILE.match(path.name)
+    name = meta.get("skill") or (path.parent.name if match else path.stem)
+    version = meta.get("version") or (int(match.group(1)) if match else 1)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ValueError(f"model version must be a positive integer, got {version!r}")
+    return check_name("skill", str(name)), int(version)
+
+
+class SkillRegistry:
+    """Name -> HostedSkill, thread-safe for one writer and many readers."""
+
+    def __init__(self):
+        self._skills: dict[str, HostedSkill] = {}
+        self._lock = threading.Lock()  # serialises writers; readers read one dict reference
+
+    def get(self, name: str) -> HostedSkill:
+        skill = self._skills.get(name)
+        if skill is None:
+            available = ", ".join(sorted(self._skills)) or "none"
+            raise ProtocolError(ErrorCode.NOT_FOUND, f"unknown skill {name!r}; available: {available}")
+        return skill
+
+    def names(self) -> list[str]:
+        return sorted(self._skills)
+
+    def all(self) -> list[HostedSkill]:
+        return [self._skills[n] for n in sorted(self._skills)]
+
+    def offer(self, name: str, model, version: int, source: str) -> bool:
+        """Host ``model`` as ``name`` if it is newer than what is served; True if swapped."""
+        check_name("skill", name)
+        hosted = HostedSkill.of(name, model, version, source)
+        with self._lock:
+            current = self._skills.get(name)
+            if current is not None and current.version >= hosted.version:
+                return False
+            skills = dict(self._skills)
+            skills[name] = hosted
+            self._skills = skills  # one reference assignment: readers see old or new, never half
+        log.info("serving %s version %d from %s", name, hosted.version, source)
+        return True
+
+    def load_file(self, path: Path) -> bool:
+        """Load and host one ``.rsds`` file; a bad file is logged and skipped."""
+        try:
+            model = models.load_model(path)
+            name, version = _name_and_version(path, model)
+        except (ValueError, OSError) as exc:
+            log.warning("skipping model file %s: %s", path, exc)
+            return False
+        return self.offer(name, model, version, str(path))
+
+    def load_dir(self, directory: Path) -> int:
+        """Host the newest valid version of every skill under ``directory``; return files loaded."""
+        directory = Path(directory)
+        if not directory.is_dir():
+            log.info("model directory %s does not exist (yet)", directory)
+            return 0
+        loaded = 0
+        for path in sorted(directory.rglob("*.rsds"), key=_sort_key):
+            loaded += self.load_file(path)
+        return loaded
+
+
+def _sort_key(path: Path):
+    match = _VERSION_FILE.match(path.name)
+    return (str(path.parent), int(match.group(1)) if match else 0, path.name)

@@ -1,0 +1,102 @@
+"""Cartesian impedance control of the tool frame, in joint torques. Pure numpy.
+
+    F    = -K (e_pose) - D (J dq - twist_ref)                 (6,) wrench at the tool, world frame
+    tau  = J^T F + N (K_n (q_home - q) - D_n dq) + tau_bias   (7,)
+    N    = I - J^T pinv(J^T)                                  nullspace of the task wrench
+
+e_pose = (p - p_ref, Log(q ⊗ q_ref^*)): position error (m) and world-frame rotation-vector
+error (rad). tau_bias = gravity + Coriolis (inverse dynamics at zero acceleration). The
+command is then rate-limited (1000 Nm/s) and saturated (87/12 Nm), as the Panda requires.
+This is the structure of libfranka's `cartesian_impedance_example_controller`, with the
+reference twist as damping feed-forward so a moving reference is tracked without lag.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import quaternion as quat
+from .world import JOINT_TORQUE_LIMITS, JOINT_TORQUE_RATE_LIMIT, RobotState
+
+__all__ = ["Gains", "CartesianImpedance"]
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Impedance gains. Defaults are justified by `tests/sim/test_impedance.py` (see docs/sim.md).
+
+    translational_stiffness  N/m      stiff enough for a few-mm tracking error at 0.5 m/s;
+                                      a 30 N push still moves the tool ~3 cm (compliant).
+    rotational_stiffness     Nm/rad
+    translational_damping    N s/m    ~critical for the ~3 kg apparent mass of the hand
+    rotational_damping       N m s/rad
+    nullspace_stiffness      Nm/rad   pulls the elbow toward the home posture
+    nullspace_damping        N m s/rad
+    """
+
+    translational_stiffness: float = 1500.0
+    rotational_stiffness: float = 80.0
+    translational_damping: float = 120.0
+    rotational_damping: float = 6.0
+    nullspace_stiffness: float = 10.0
+    nullspace_damping: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"gain {name} must be finite and >= 0, got {value!r}")
+
+
+class CartesianImpedance:
+    """Torque command for a tool-frame reference pose and twist, with the Panda's torque limits.
+
+    `home_joints` (7,) rad is the nullspace posture. Call `reset(state)` when the robot is
+    reset, so the rate limiter starts from the torque that holds it (no initial sag).
+    """
+
+    def __init__(self, gains: Gains, home_joints: np.ndarray, time_step: float, *,
+                 torque_limits: np.ndarray = JOINT_TORQUE_LIMITS,
+                 torque_rate_limit: float = JOINT_TORQUE_RATE_LIMIT) -> None:
+        self.gains = gains
+        self.home_joints = np.array(home_joints, dtype=float)
+        self.torque_limits = np.array(torque_limits, dtype=float)
+        self.max_torque_step = float(torque_rate_limit) * time_step  # Nm per tick
+        self._k = np.repeat([gains.translational_stiffness, gains.rotational_stiffness], 3)
+        self._d = np.repeat([gains.translational_damping, gains.rotational_damping], 3)
+        self._eye7 = np.eye(7)
+        self._error = np.zeros(6)
+        self.torques = np.zeros(7)
+
+    def reset(self, state: RobotState) -> None:
+        """Start the rate limiter from the bias torques of `state` (the robot held at rest)."""
+        self.torques = state.bias_torques.copy()
+
+    @property
+    def last_error(self) -> np.ndarray:
+        """(6,) pose error of the last command: position (m), rotation vector (rad)."""
+        return self._error
+
+    def command(self, state: RobotState, ref_position: np.ndarray, ref_orientation: np.ndarray,
+                ref_twist: np.ndarray) -> np.ndarray:
+        """Joint torques (7,) Nm, rate-limited and saturated; also kept in `self.torques`."""
+        e = self._error
+        e[:3] = state.tool_position - ref_position
+        q = state.tool_orientation
+        # q ⊗ q_ref^*: the world-frame rotation from the reference to the tool.
+        e[3:] = quat.to_rotation_vector(quat.multiply(q, quat.conjugate(ref_orientation)))
+        jac = state.jacobian
+        wrench = -self._k * e - self._d * (state.tool_twist - ref_twist)
+        jt = jac.T
+        null = self._eye7 - jt @ np.linalg.pinv(jt)
+        g = self.gains
+        dq = state.joint_velocities
+        posture = g.nullspace_stiffness * (self.home_joints - state.joint_positions) \
+            - g.nullspace_damping * dq
+        tau = jt @ wrench + null @ posture + state.bias_torques
+        step = self.max_torque_step
+        tau = np.clip(tau, self.torques - step, self.torques + step)
+        np.clip(tau, -self.torque_limits, self.torque_limits, out=tau)
+        self.torques = tau
+        return tau

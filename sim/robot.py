@@ -1,0 +1,80 @@
+"""One control tick = measure, advance the Ruckig reference, impedance torque, one physics step.
+
+`Robot` composes a `Simulation`, a `TwistReference` and a `CartesianImpedance`. With no
+execution running, `tick()` (zero target twist) holds the robot where its reference is.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .impedance import CartesianImpedance, Gains
+from .reference import Limits, ReferenceStatus, TwistReference
+from .world import HOME_JOINTS, RobotState, Simulation
+
+__all__ = ["Robot"]
+
+_ZERO_TWIST = np.zeros(6)
+
+
+class Robot:
+    """The simulated Panda under Cartesian impedance with a jerk-limited twist reference.
+
+    follow_window_m / follow_window_rad: the reference is kept within this distance of the
+    measured tool pose (see `TwistReference.follow`). The defaults (1 cm, 0.05 rad) are about
+    three times the largest tracking error seen at the default limits, so they never act in
+    free motion, only when the robot is held or pushed away from its reference.
+    """
+
+    def __init__(self, sim: Simulation, *, gains: Gains = Gains(), limits: Limits = Limits(),
+                 home_joints: np.ndarray = HOME_JOINTS, follow_window_m: float = 0.01,
+                 follow_window_rad: float = 0.05) -> None:
+        self.sim = sim
+        self.home_joints = np.array(home_joints, dtype=float)
+        self.controller = CartesianImpedance(gains, self.home_joints, sim.time_step)
+        self.reference = TwistReference(limits, sim.time_step)
+        self.follow_window_m = float(follow_window_m)
+        self.follow_window_rad = float(follow_window_rad)
+        self.state: RobotState = sim.measure()
+        self.reset(self.home_joints)
+
+    @property
+    def time_step(self) -> float:
+        return self.sim.time_step
+
+    @property
+    def limits(self) -> Limits:
+        return self.reference.limits
+
+    def reset(self, joints: np.ndarray | None = None) -> RobotState:
+        """Reset the arm to `joints` (7,) rad (default: home), reference at rest on the tool."""
+        self.sim.reset(self.home_joints if joints is None else joints)
+        self.state = self.sim.measure()
+        self.reference.reset(self.state.tool_position, self.state.tool_orientation)
+        self.controller.reset(self.state)
+        return self.state
+
+    def tick(self, target_twist: np.ndarray = _ZERO_TWIST) -> ReferenceStatus:
+        """One control period toward `target_twist` (6,): linear m/s, angular rad/s, world.
+
+        Uses the measurement taken at the end of the previous tick (`self.state`), leaves the
+        new one in `self.state`. On a Ruckig error the reference stays put for this tick (the
+        robot holds) and the status says why.
+        """
+        ref = self.reference
+        status = ref.update(target_twist)
+        state = self.state
+        ref.follow(state.tool_position, state.tool_orientation, self.follow_window_m,
+                   self.follow_window_rad)
+        tau = self.controller.command(state, ref.position, ref.orientation, ref.twist)
+        self.sim.step(tau)
+        self.state = self.sim.measure()
+        return status
+
+    def track(self, ref_position: np.ndarray, ref_orientation: np.ndarray,
+              ref_twist: np.ndarray) -> RobotState:
+        """One period of pure impedance control on an explicit reference (no Ruckig)."""
+        tau = self.controller.command(self.state, ref_position, ref_orientation, ref_twist)
+        self.sim.step(tau)
+        self.state = self.sim.measure()
+        return self.state

@@ -1,0 +1,87 @@
+"""Protocol: round trips and refusals, without a network."""
+
+import msgpack
+import numpy as np
+import pytest
+
+from services.protocol import (
+    SCHEMA_VERSION,
+    ErrorCode,
+    Keys,
+    ProtocolError,
+    decode,
+    decode_array,
+    encode,
+    encode_array,
+    error_payload,
+    parse_error,
+)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int64, np.uint8])
+@pytest.mark.parametrize("shape", [(0,), (3,), (5, 7), (2, 3, 4)])
+def test_array_round_trip(dtype, shape):
+    a = (np.arange(int(np.prod(shape))) % 250).astype(dtype).reshape(shape)
+    b = decode_array(decode(encode({"a": encode_array(a)}))["a"])
+    assert b.dtype == a.dtype and b.shape == a.shape
+    np.testing.assert_array_equal(a, b)
+
+
+def test_big_endian_input_travels_little_endian():
+    a = np.arange(4, dtype=">f8")
+    wire = encode_array(a)
+    assert wire["dtype"] == "<f8"
+    np.testing.assert_array_equal(decode_array(wire), a)
+
+
+def test_message_carries_schema_version():
+    assert msgpack.unpackb(encode({"x": 1}))["v"] == SCHEMA_VERSION
+
+
+@pytest.mark.parametrize(
+    "payload, code, words",
+    [
+        (b"\xc1\xff not msgpack", ErrorCode.MALFORMED, "msgpack"),
+        (msgpack.packb([1, 2, 3]), ErrorCode.MALFORMED, "map"),
+        (msgpack.packb({"x": 1}), ErrorCode.UNSUPPORTED_VERSION, "version None"),
+        (msgpack.packb({"v": 99}), ErrorCode.UNSUPPORTED_VERSION, "version 99"),
+        (msgpack.packb({"v": SCHEMA_VERSION}), ErrorCode.MALFORMED, "missing field(s): x"),
+    ],
+)
+def test_decode_refuses_with_reason(payload, code, words):
+    with pytest.raises(ProtocolError) as err:
+        decode(payload, required=("x",))
+    assert err.value.code == code
+    assert words in err.value.message
+
+
+@pytest.mark.parametrize(
+    "obj, words",
+    [
+        ("nope", "array map"),
+        ({"dtype": "object", "shape": [1], "data": b"x"}, "not allowed"),
+        ({"dtype": "<f8", "shape": [-1], "data": b""}, "non-negative"),
+        ({"dtype": "<f8", "shape": [2], "data": b"\0" * 8}, "do not fit"),
+        ({"dtype": "<f8", "shape": [1], "data": "text"}, "bytes"),
+    ],
+)
+def test_decode_array_refuses_with_reason(obj, words):
+    with pytest.raises(ProtocolError) as err:
+        decode_array(obj, "x")
+    assert err.value.code == ErrorCode.MALFORMED and words in err.value.message and "x:" in err.value.message
+
+
+def test_error_payload_round_trip():
+    assert parse_error(error_payload(ErrorCode.NOT_FOUND, "no such skill")) == ("not_found", "no such skill")
+    assert parse_error(b"Timeout")[0] == "timeout"
+
+
+def test_keys_reject_wildcards_and_slashes():
+    keys = Keys("rsds")
+    assert keys.velocity("geodesic") == "rsds/skill/geodesic/velocity"
+    assert keys.name_at(keys.velocity("grasp_1"), 1) == "grasp_1"
+    for bad in ["", "a/b", "*", "**", "a$b", "-x", "x" * 65]:
+        with pytest.raises(ValueError):
+            keys.velocity(bad)
+    with pytest.raises(ValueError):
+        Keys("rsds/*")
