@@ -1,1 +1,33 @@
+"""PyBullet Panda simulator: Cartesian impedance, Ruckig twist reference, skill executor.
 
+Pure numpy + pybullet + ruckig; imports neither `services` nor `models`. See docs/sim.md.
+"""
+
+from .executor import (Clock, ExecutionStatus, Executor, ExecutorOptions, Feedback, Records,
+                       Workspace, validate_goal)
+from .impedance import Gains
+from .reference import Limits, ReferenceStatus
+from .robot import Robot
+from .source import FunctionSource, ThreadedSource, VelocitySource
+from .world import HOME_JOINTS, RobotState, Simulation
+
+__all__ = [
+    "Simulation",
+    "Robot",
+    "RobotState",
+    "Executor",
+    "ExecutorOptions",
+    "ExecutionStatus",
+    "Clock",
+    "Feedback",
+    "Records",
+    "Workspace",
+    "Gains",
+    "Limits",
+    "ReferenceStatus",
+    "VelocitySource",
+    "FunctionSource",
+    "ThreadedSource",
+    "validate_goal",
+    "HOME_JOINTS",
+]

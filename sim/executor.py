@@ -313,7 +313,7 @@ class Executor:
             if answer is None:
                 return self._finish(ExecutionStatus.ABORTED,
                                     f"no velocity answer within {opts.lockstep_answer_timeout_s} s")
-            if not self._accept(answer, q):
+            if not self._accept(answer):
                 return self.status
 
         status = robot.tick(self._target)
@@ -347,13 +347,15 @@ class Executor:
         self._r_conj = quat.conjugate(self._r)
         self._offset = self._attractor[:3] - goal[:3]
         self._sign = 1.0
+        self._query_q = goal[3:].copy()
 
     def _to_skill(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         qs = quat.multiply(self._r, q)
+        self._query_q = q.copy()  # the answer is converted at the state it was asked for
         self._sign = -1.0 if qs @ self._attractor[3:] < 0.0 else 1.0
         return np.concatenate((p + self._offset, self._sign * qs))
 
-    def _accept(self, answer: np.ndarray, q: np.ndarray) -> bool:
+    def _accept(self, answer: np.ndarray) -> bool:
         """Turn a skill-frame velocity (7,) into the target twist; False (ABORTED) if malformed."""
         a = np.asarray(answer, dtype=float)
         if a.shape != (7,) or not np.all(np.isfinite(a)):
@@ -362,7 +364,7 @@ class Executor:
                          f"finite {bool(np.all(np.isfinite(a)))})")
             return False
         qdot = quat.multiply(self._r_conj, self._sign * a[3:])
-        self._target = np.concatenate((a[:3], quat.angular_velocity_from_qdot(q, qdot)))
+        self._target = np.concatenate((a[:3], quat.angular_velocity_from_qdot(self._query_q, qdot)))
         self._answers += 1
         return True
 
@@ -372,7 +374,7 @@ class Executor:
         if answer is not None:
             self._query_sent_wall = None
             self._last_answer_wall = now
-            if not self._accept(answer, q):
+            if not self._accept(answer):
                 return False
         silent = now - self._last_answer_wall
         if silent > opts.abort_after_s:

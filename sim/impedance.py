@@ -22,6 +22,8 @@ from .world import JOINT_TORQUE_LIMITS, JOINT_TORQUE_RATE_LIMIT, RobotState
 
 __all__ = ["Gains", "CartesianImpedance"]
 
+_NULLSPACE_DAMPING = 1e-6  # m^2, added to the diagonal of J J^T
+
 
 @dataclass(frozen=True)
 class Gains:
@@ -89,7 +91,10 @@ class CartesianImpedance:
         jac = state.jacobian
         wrench = -self._k * e - self._d * (state.tool_twist - ref_twist)
         jt = jac.T
-        null = self._eye7 - jt @ np.linalg.pinv(jt)
+        # J^T pinv(J^T) = J^T (J J^T)^-1 J; the tiny damping keeps it defined at singularities.
+        jjt = jac @ jt
+        jjt.flat[::7] += _NULLSPACE_DAMPING
+        null = self._eye7 - jt @ np.linalg.solve(jjt, jac)
         g = self.gains
         dq = state.joint_velocities
         posture = g.nullspace_stiffness * (self.home_joints - state.joint_positions) \

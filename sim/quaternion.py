@@ -11,6 +11,8 @@ The S^3 velocity <-> angular velocity pair (world frame):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -40,6 +42,13 @@ def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a ⊗ b, shapes (..., 4)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    if a.ndim == 1 and b.ndim == 1:  # the control loop's case: scalar maths is ~10x faster
+        ax, ay, az, aw = a.tolist()
+        bx, by, bz, bw = b.tolist()
+        return np.array((aw * bx + ax * bw + ay * bz - az * by,
+                         aw * by - ax * bz + ay * bw + az * bx,
+                         aw * bz + ax * by - ay * bx + az * bw,
+                         aw * bw - ax * bx - ay * by - az * bz))
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return np.stack(
@@ -84,6 +93,11 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 def from_rotation_vector(v: np.ndarray) -> np.ndarray:
     """Exp map of SO(3) as a unit quaternion: axis-angle vector v (..., 3) in rad -> (..., 4)."""
     v = np.asarray(v, dtype=float)
+    if v.ndim == 1:
+        x, y, z = v.tolist()
+        angle = math.sqrt(x * x + y * y + z * z)
+        k = 0.5 - angle * angle / 48.0 if angle < _SMALL_ANGLE else math.sin(0.5 * angle) / angle
+        return np.array((k * x, k * y, k * z, math.cos(0.5 * angle)))
     angle = np.linalg.norm(v, axis=-1, keepdims=True)
     half = 0.5 * angle
     small = angle < _SMALL_ANGLE
@@ -99,6 +113,13 @@ def to_rotation_vector(q: np.ndarray) -> np.ndarray:
     q and -q give the same vector (the shorter rotation is taken).
     """
     q = np.asarray(q, dtype=float)
+    if q.ndim == 1:
+        x, y, z, w = q.tolist()
+        if w < 0.0:
+            x, y, z, w = -x, -y, -z, -w
+        s = math.sqrt(x * x + y * y + z * z)
+        k = 2.0 / max(w, _SMALL_ANGLE) if s < _SMALL_ANGLE else 2.0 * math.atan2(s, w) / s
+        return np.array((k * x, k * y, k * z))
     q = q * np.where(q[..., 3:] < 0.0, -1.0, 1.0)
     u = q[..., :3]
     s = np.linalg.norm(u, axis=-1, keepdims=True)
@@ -116,7 +137,10 @@ def integrate(q: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation angle (rad, in [0, pi]) between the rotations a and b (sign of either ignored)."""
-    d = np.abs(np.sum(np.asarray(a, dtype=float) * b, axis=-1))
+    a = np.asarray(a, dtype=float)
+    if a.ndim == 1 and np.ndim(b) == 1:
+        return 2.0 * math.acos(min(abs(float(a @ b)), 1.0))
+    d = np.abs(np.sum(a * b, axis=-1))
     return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
 
 

@@ -66,20 +66,26 @@ class Processes:
             self.stop(proc)
 
 
-@pytest.fixture
-def zenoh_env(tmp_path, monkeypatch):
-    """A Zenoh config on a port of this test's own, in os.environ and in the returned env."""
+def make_env(folder: Path) -> dict:
+    """Environment of a private stack: its own Zenoh port and config, models folder, prefix."""
     from services.protocol.config import write_config
 
     port = free_port()
-    conf = write_config(tmp_path / "zenoh.json5", port)
-    monkeypatch.setenv("RSDS_ZENOH_CONFIG", str(conf))
-    monkeypatch.setenv("RSDS_PREFIX", "rsdstest")
+    conf = write_config(folder / "zenoh.json5", port)
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO)
-    env["RSDS_LOG_LEVEL"] = "DEBUG"
-    env["RSDS_MODELS"] = str(tmp_path / "models")
-    env["PORT"] = str(port)
+    env.update({
+        "RSDS_ZENOH_CONFIG": str(conf), "RSDS_PREFIX": "rsdstest", "PYTHONPATH": str(REPO),
+        "RSDS_LOG_LEVEL": "DEBUG", "RSDS_MODELS": str(folder / "models"), "RSDS_TEST_PORT": str(port),
+    })
+    return env
+
+
+@pytest.fixture
+def zenoh_env(tmp_path, monkeypatch):
+    """A Zenoh config on a port of this test's own, in os.environ (for clients) and returned."""
+    env = make_env(tmp_path)
+    for key in ("RSDS_ZENOH_CONFIG", "RSDS_PREFIX"):
+        monkeypatch.setenv(key, env[key])
     return env
 
 
@@ -87,4 +93,14 @@ def zenoh_env(tmp_path, monkeypatch):
 def processes(zenoh_env, tmp_path):
     procs = Processes(zenoh_env, tmp_path)
     yield procs
+    procs.stop_all()
+
+
+@pytest.fixture(scope="module")
+def module_stack(tmp_path_factory):
+    """(env, Processes) shared by one test module, for tests that only read from a service."""
+    folder = tmp_path_factory.mktemp("stack")
+    env = make_env(folder)
+    procs = Processes(env, folder)
+    yield env, procs
     procs.stop_all()
