@@ -31,3 +31,17 @@ services:
       timeout: 5s
       retries: 3
       start_period: 20s
+
+  sim:
+    <<: *service
+    command: ["rsds", "serve", "sim"]
+    environment:
+      RSDS_ROBOT: "panda"
+      RSDS_SIM_CLOCK: "realtime"
+      RSDS_LOG_LEVEL: "INFO"
+    healthcheck:
+      test: ["CMD", "rsds", "health", "sim"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 20s

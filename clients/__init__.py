@@ -15,9 +15,15 @@ from clients.errors import (
     ServiceUnavailable,
     SkillNotFound,
 )
+from clients.pose import Pose
+from clients.robot import Execution, Feedback, Result
 from clients.skill_client import SkillClient, SkillInfo, SkillSummary
 
 __all__ = [
+    "Execution",
+    "Feedback",
+    "Pose",
+    "Result",
     "InvalidRequest",
     "RSDSError",
     "RemoteError",

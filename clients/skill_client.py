@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import zenoh
 
 from clients.errors import InvalidRequest, RSDSError, RequestTimeout, ServiceUnavailable, error_for
+from clients.pose import Pose, as_pose
+from clients.robot import Execution, state_from_msg
 from services.protocol import Keys, decode, decode_array, encode, encode_array, parse_error
 from services.protocol.config import key_prefix, zenoh_config
 from services.protocol.keys import check_name
@@ -60,7 +61,7 @@ class SkillClient:
         self.timeout = _check_timeout(timeout)
         self.keys = Keys(prefix or key_prefix())
         self._session = zenoh.open(zenoh_config(role="client", endpoint=endpoint, path=config))
-        self._queriers: dict[str, Any] = {}
+        self._open: set = set()  # executions and jobs holding subscribers, closed with us
 
     # -- lifetime -----------------------------------------------------------------------
     def __enter__(self) -> "SkillClient":
@@ -70,8 +71,16 @@ class SkillClient:
         self.close()
 
     def close(self) -> None:
+        for item in list(self._open):
+            item.close()  # undeclare callback subscribers first, or the session hangs at exit
         if not self._session.is_closed():
             self._session.close()
+
+    def _track(self, item) -> None:
+        self._open.add(item)
+
+    def _untrack(self, item) -> None:
+        self._open.discard(item)
 
     @property
     def session(self) -> zenoh.Session:
@@ -113,6 +122,49 @@ class SkillClient:
             raise RSDSError(f"server answered shape {xdot.shape} for states of shape {states.shape}")
         xdot = xdot.reshape(np.shape(x)) if np.ndim(x) == 1 else xdot.copy()
         return (xdot, int(msg["model_version"])) if with_version else xdot
+
+    # -- robot ----------------------------------------------------------------------------
+    def execute(self, skill: str, goal, *, timeout: float = 30.0, robot: str = "panda",
+                position_tolerance: float = 0.01, orientation_tolerance: float = np.radians(2.0),
+                clock: str | None = None) -> Execution:
+        """Execute ``skill`` toward ``goal`` (a :class:`Pose` or 7 values) on ``robot``.
+
+        timeout: seconds of execution before it ends ABORTED. Tolerances in m and rad.
+        clock: ``"realtime"`` or ``"lockstep"`` (default: the simulator's). A running
+        execution on the same robot is preempted (it ends CANCELED).
+        """
+        pose = as_pose(goal)
+        msg = {"skill": _skill_name(skill), "goal": pose.as_array().tolist(), "timeout": float(timeout),
+               "position_tolerance": float(position_tolerance),
+               "orientation_tolerance": float(orientation_tolerance)}
+        if clock is not None:
+            msg["clock"] = clock
+        reply = self._robot_request(robot, self.keys.robot(_robot_name(robot), "execute"), msg)
+        return Execution(self, robot, reply["goal_id"], skill)
+
+    def perturb(self, force, torque=(0.0, 0.0, 0.0), duration: float = 0.2, *, robot: str = "panda") -> None:
+        """Push the hand with a world-frame force (N) and torque (Nm) for ``duration`` s."""
+        self._robot_request(robot, self.keys.robot(_robot_name(robot), "perturb"),
+                            {"force": _floats(force, 3, "force"), "torque": _floats(torque, 3, "torque"),
+                             "duration": float(duration)})
+
+    def state(self, *, robot: str = "panda") -> dict:
+        """The robot's newest state: pose (Pose), twist (6,), joint positions and velocities, time."""
+        return state_from_msg(self._robot_request(robot, self.keys.robot(_robot_name(robot), "state"), {}))
+
+    def reset(self, joints=None, *, robot: str = "panda") -> dict:
+        """Home posture (or ``joints``, 7 values in rad); a running execution is canceled."""
+        msg = {} if joints is None else {"joints": _floats(joints, 7, "joints")}
+        return state_from_msg(self._robot_request(robot, self.keys.robot(_robot_name(robot), "reset"), msg, timeout=10.0))
+
+    def camera(self, width: int = 320, height: int = 240, *, robot: str = "panda") -> np.ndarray:
+        """An RGB snapshot (height, width, 3) uint8 of the simulated scene."""
+        msg = self._robot_request(robot, self.keys.robot(_robot_name(robot), "camera"),
+                                  {"width": int(width), "height": int(height)}, timeout=10.0)
+        return decode_array(msg["image"], "image").copy()
+
+    def _robot_request(self, robot: str, key: str, msg: dict, timeout: float | None = None) -> dict:
+        return self._request(key, msg, timeout)
 
     # -- services -----------------------------------------------------------------------
     def services(self, *, timeout: float | None = None) -> dict[str, list[str]]:
@@ -181,6 +233,23 @@ def _skill_name(name: str) -> str:
         return check_name("skill", name)
     except ValueError as exc:
         raise InvalidRequest(str(exc)) from None
+
+
+def _robot_name(name: str) -> str:
+    try:
+        return check_name("robot", name)
+    except ValueError as exc:
+        raise InvalidRequest(str(exc)) from None
+
+
+def _floats(values, n: int, what: str) -> list[float]:
+    try:
+        a = np.asarray(values, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InvalidRequest(f"{what} must be {n} numbers") from None
+    if a.shape != (n,) or not np.isfinite(a).all():
+        raise InvalidRequest(f"{what} must be {n} finite numbers, got {np.asarray(values).tolist()!r}")
+    return a.tolist()
 
 
 def _as_states(x) -> np.ndarray:

@@ -1,6 +1,7 @@
 """Cartesian impedance control of the tool frame, in joint torques. Pure numpy.
 
-    F    = -K (e_pose) - D (J dq - twist_ref)                 (6,) wrench at the tool, world frame
+    F    = Λ a_ref - K e_pose - D (J dq - twist_ref)          (6,) wrench at the tool, world frame
+    Λ    = (J M^-1 J^T)^-1                                    Cartesian inertia at the tool
     tau  = J^T F + N (K_n (q_home - q) - D_n dq) + tau_bias   (7,)
     N    = I - J^T pinv(J^T)                                  nullspace of the task wrench
 
@@ -8,7 +9,9 @@ e_pose = (p - p_ref, Log(q ⊗ q_ref^*)): position error (m) and world-frame rot
 error (rad). tau_bias = gravity + Coriolis (inverse dynamics at zero acceleration). The
 command is then rate-limited (1000 Nm/s) and saturated (87/12 Nm), as the Panda requires.
 This is the structure of libfranka's `cartesian_impedance_example_controller`, with the
-reference twist as damping feed-forward so a moving reference is tracked without lag.
+reference twist as damping feed-forward and the reference acceleration through the Cartesian
+inertia (Λ a_ref, the J̇ q̇ term neglected: it is second order in the speeds), so a moving,
+accelerating reference is tracked with millimetre error without stiff gains.
 """
 
 from __future__ import annotations
@@ -70,6 +73,7 @@ class CartesianImpedance:
         self._eye7 = np.eye(7)
         self._error = np.zeros(6)
         self.torques = np.zeros(7)
+        self.acceleration_feedforward = True
 
     def reset(self, state: RobotState) -> None:
         """Start the rate limiter from the bias torques of `state` (the robot held at rest)."""
@@ -81,8 +85,11 @@ class CartesianImpedance:
         return self._error
 
     def command(self, state: RobotState, ref_position: np.ndarray, ref_orientation: np.ndarray,
-                ref_twist: np.ndarray) -> np.ndarray:
-        """Joint torques (7,) Nm, rate-limited and saturated; also kept in `self.torques`."""
+                ref_twist: np.ndarray, ref_acceleration: np.ndarray | None = None) -> np.ndarray:
+        """Joint torques (7,) Nm, rate-limited and saturated; also kept in `self.torques`.
+
+        ref_twist (6,) m/s, rad/s; ref_acceleration (6,) m/s^2, rad/s^2 (None: no feed-forward).
+        """
         e = self._error
         e[:3] = state.tool_position - ref_position
         q = state.tool_orientation
@@ -91,6 +98,10 @@ class CartesianImpedance:
         jac = state.jacobian
         wrench = -self._k * e - self._d * (state.tool_twist - ref_twist)
         jt = jac.T
+        if ref_acceleration is not None and self.acceleration_feedforward:
+            jmj = jac @ np.linalg.solve(state.mass_matrix, jt)  # J M^-1 J^T = Λ^-1
+            jmj.flat[::7] += _NULLSPACE_DAMPING
+            wrench += np.linalg.solve(jmj, ref_acceleration)
         # J^T pinv(J^T) = J^T (J J^T)^-1 J; the tiny damping keeps it defined at singularities.
         jjt = jac @ jt
         jjt.flat[::7] += _NULLSPACE_DAMPING

@@ -66,15 +66,17 @@ class Robot:
         state = self.state
         ref.follow(state.tool_position, state.tool_orientation, self.follow_window_m,
                    self.follow_window_rad)
-        tau = self.controller.command(state, ref.position, ref.orientation, ref.twist)
+        tau = self.controller.command(state, ref.position, ref.orientation, ref.twist,
+                                      ref.acceleration)
         self.sim.step(tau)
         self.state = self.sim.measure()
         return status
 
     def track(self, ref_position: np.ndarray, ref_orientation: np.ndarray,
-              ref_twist: np.ndarray) -> RobotState:
+              ref_twist: np.ndarray, ref_acceleration: np.ndarray | None = None) -> RobotState:
         """One period of pure impedance control on an explicit reference (no Ruckig)."""
-        tau = self.controller.command(self.state, ref_position, ref_orientation, ref_twist)
+        tau = self.controller.command(self.state, ref_position, ref_orientation, ref_twist,
+                                      ref_acceleration)
         self.sim.step(tau)
         self.state = self.sim.measure()
         return self.state

@@ -53,7 +53,7 @@ class RobotState:
     tool_orientation (4,) quaternion (x, y, z, w), tool_twist (6,) = (linear m/s, angular rad/s),
     jacobian (6, 7) of the tool frame origin (linear rows first), bias_torques (7,) Nm =
     gravity + Coriolis/centrifugal torques (inverse dynamics at zero joint acceleration),
-    time (s) = simulation time of the measurement.
+    mass_matrix (7, 7) kg m^2 of the arm joints (fingers held), time (s) = simulation time of the measurement.
     """
 
     time: float
@@ -64,6 +64,7 @@ class RobotState:
     tool_twist: np.ndarray
     jacobian: np.ndarray
     bias_torques: np.ndarray
+    mass_matrix: np.ndarray
 
     @property
     def pose(self) -> np.ndarray:
@@ -185,6 +186,7 @@ class Simulation:
                                                  physicsClientId=cid)
         link = pybullet.getLinkState(body, self._tool, computeForwardKinematics=1,
                                      physicsClientId=cid)
+        mass = np.array(pybullet.calculateMassMatrix(body, pos, physicsClientId=cid))
         dq = np.array(vel[:_N_ARM])
         return RobotState(
             time=self.time,
@@ -195,6 +197,7 @@ class Simulation:
             tool_twist=jac @ dq,
             jacobian=jac,
             bias_torques=np.array(bias[:_N_ARM]),
+            mass_matrix=mass[:_N_ARM, :_N_ARM],
         )
 
     def step(self, torques: np.ndarray) -> None:

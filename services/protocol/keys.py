@@ -88,6 +88,9 @@ class Keys:
             f"{check_name('goal', goal_id)}/{leaf}"
         )
 
+    def goal_any(self, robot: str, leaf: str) -> str:
+        return f"{self.prefix}/robot/{check_name('robot', robot)}/goal/*/{leaf}"
+
     # liveliness
     def alive(self, service: str, instance: str) -> str:
         return f"{self.prefix}/alive/{check_name('service', service)}/{check_name('instance', instance)}"

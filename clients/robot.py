@@ -1,0 +1,152 @@
+"""Skill execution on a robot (the simulator service): goals, feedback, results, pushes."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from clients.errors import RequestTimeout
+from clients.pose import Pose, as_pose
+from services.protocol import decode, decode_array
+
+TERMINAL = ("succeeded", "aborted", "canceled")
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """One feedback message: status, pose now, distances to the goal (m, rad), model version."""
+
+    goal_id: str
+    status: str
+    pose: Pose
+    goal: Pose
+    position_error: float
+    orientation_error: float
+    time: float  # s of simulation since the start
+    model_version: int | None
+    reason: str
+
+    @classmethod
+    def from_msg(cls, msg: dict) -> "Feedback":
+        return cls(msg["goal_id"], msg["status"], Pose.from_array(msg["pose"]), Pose.from_array(msg["goal"]),
+                   float(msg["position_error"]), float(msg["orientation_error"]), float(msg["duration"]),
+                   msg.get("model_version"), str(msg.get("reason", "")))
+
+
+@dataclass(frozen=True)
+class Result:
+    """How an execution ended: status, final errors (m, rad), duration (s of simulation)."""
+
+    goal_id: str
+    status: str
+    reason: str
+    position_error: float
+    orientation_error: float
+    duration: float
+    wall_time: float
+    final_pose: Pose
+    peak_jerk_linear: float  # m/s^3, commanded
+    peak_jerk_angular: float  # rad/s^3, commanded
+    model_version: int | None
+    records: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def succeeded(self) -> bool:
+        return self.status == "succeeded"
+
+    @classmethod
+    def from_msg(cls, msg: dict) -> "Result":
+        records = {k: decode_array(v, k).copy() for k, v in (msg.get("records") or {}).items()}
+        return cls(msg["goal_id"], msg["status"], str(msg.get("reason", "")), float(msg["position_error"]),
+                   float(msg["orientation_error"]), float(msg["duration"]), float(msg["wall_time"]),
+                   Pose.from_array(msg["pose"]), float(msg["peak_jerk_linear"]), float(msg["peak_jerk_angular"]),
+                   msg.get("model_version"), records)
+
+
+class Execution:
+    """A running skill execution. Made by `SkillClient.execute`; do not build one yourself."""
+
+    def __init__(self, client, robot: str, goal_id: str, skill: str):
+        self._client = client
+        self.robot = robot
+        self.goal_id = goal_id
+        self.skill = skill
+        self._cond = threading.Condition()
+        self._feedback: Feedback | None = None
+        self._final: dict | None = None
+        self.history: list[Feedback] = []
+        key = client.keys.goal(robot, goal_id, "feedback")
+        self._sub = client.session.declare_subscriber(key, self._on_feedback)
+        client._track(self)
+
+    def _on_feedback(self, sample) -> None:
+        # Zenoh thread: decode and store only.
+        try:
+            msg = decode(sample.payload.to_bytes())
+            fb = Feedback.from_msg(msg)
+        except Exception:
+            return
+        with self._cond:
+            self._feedback = fb
+            self.history.append(fb)
+            if fb.status in TERMINAL:
+                self._final = msg
+            self._cond.notify_all()
+
+    @property
+    def feedback(self) -> Feedback | None:
+        """The newest feedback (None before the first arrives)."""
+        return self._feedback
+
+    @property
+    def done(self) -> bool:
+        return self._final is not None
+
+    def shift_goal(self, goal: Pose) -> None:
+        """Move the goal of the running execution; the motion bends toward it smoothly."""
+        self._client._robot_request(self.robot, self._client.keys.goal(self.robot, self.goal_id, "shift"),
+                                    {"goal": as_pose(goal).as_array().tolist()})
+
+    def cancel(self) -> None:
+        self._client._robot_request(self.robot, self._client.keys.goal(self.robot, self.goal_id, "cancel"), {})
+
+    def result(self, timeout: float | None = None, *, records: bool = False) -> Result:
+        """Wait for the end (at most ``timeout`` s, default: forever) and return the result."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        key = self._client.keys.goal(self.robot, self.goal_id, "result")
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._final is not None, 0.25)
+                final = self._final
+            if final is None:  # a lost feedback sample must not hang us: ask now and then
+                msg = self._client._robot_request(self.robot, key, {})
+                if msg["status"] in TERMINAL:
+                    final = msg
+            if final is not None:
+                if records:
+                    final = self._client._robot_request(self.robot, key, {"records": True}, timeout=10.0)
+                self.close()
+                return Result.from_msg(final)
+            if deadline is not None and time.monotonic() > deadline:
+                raise RequestTimeout(f"execution {self.goal_id} still running after {timeout} s")
+
+    def close(self) -> None:
+        sub, self._sub = self._sub, None
+        if sub is not None:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        self._client._untrack(self)
+
+
+def state_from_msg(msg: dict) -> dict:
+    """A robot state message as numpy values."""
+    out = dict(msg)
+    out["pose"] = Pose.from_array(msg["pose"])
+    for k in ("twist", "joint_positions", "joint_velocities"):
+        out[k] = np.asarray(msg[k], dtype=float)
+    return out

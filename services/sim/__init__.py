@@ -1,0 +1,1 @@
+"""The simulator service: a PyBullet Panda executing skills over Zenoh."""
