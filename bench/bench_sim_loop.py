@@ -1,0 +1,103 @@
+"""Real-time factor of the simulator loop at 1 kHz; prints one JSON object.
+
+    .venv/bin/python bench/bench_sim_loop.py [--ticks 5000] [--repeats 3]
+
+Cases (each the best of `repeats` runs of `ticks` ticks, so a busy shared machine shows less):
+  physics            measure + one physics step, bias torques (no controller)
+  physics_control    Robot.tick: Ruckig reference + impedance + physics
+  lockstep_function  Executor, LOCKSTEP, a geodesic-skill query every tick (FunctionSource)
+  lockstep_threaded  the same through a worker thread (ThreadedSource): the cost of a hand-over
+real_time_factor = simulated seconds / wall seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+
+from sim import Executor, ExecutorOptions, FunctionSource, Robot, Simulation, ThreadedSource
+from sim import quaternion as quat
+
+ATTRACTOR = np.concatenate(([0.1, -0.2, 0.3], quat.from_rotation_vector(np.array([0.4, -1.0, 2.0]))))
+GOAL = np.concatenate(([0.45, 0.15, 0.35], quat.multiply(quat.from_rotation_vector([0.35, 0.0, 0.8]),
+                                                         np.array([1.0, 0.0, 0.0, 0.0]))))
+
+
+def geodesic(x: np.ndarray, speed: float = 0.25, radius: float = 0.05) -> np.ndarray:
+    """The built-in geodesic skill toward ATTRACTOR on R^3 x S^3 (see tests/sim/conftest.py)."""
+    q, y = x[3:], ATTRACTOR[3:]
+    c = float(np.clip(q @ y, -1.0, 1.0))
+    u = y - c * q
+    n = float(np.linalg.norm(u))
+    log_q = u * (np.arccos(c) / n) if n > 1e-12 else np.zeros(4)
+    log = np.concatenate((ATTRACTOR[:3] - x[:3], log_q))
+    d = float(np.linalg.norm(log))
+    return log * (speed * np.tanh(d / radius) / d) if d > 1e-12 else np.zeros(7)
+
+
+def timed(fn, ticks: int, repeats: int) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn(ticks)
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main(ticks: int, repeats: int) -> dict:
+    results = {}
+    with Simulation() as sim:
+        robot = Robot(sim)
+        dt = sim.time_step
+
+        def physics(n):
+            robot.reset()
+            for _ in range(n):
+                sim.step(sim.measure().bias_torques)
+
+        def physics_control(n):
+            robot.reset()
+            twist = np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.1])
+            for k in range(n):
+                robot.tick(twist if (k // 1000) % 2 == 0 else -twist)
+
+        def executor(make_source):
+            def run(n):
+                done = 0
+                while done < n:  # several executions if one converges early
+                    robot.reset()
+                    source = make_source()
+                    ex = Executor(robot, source, GOAL, ATTRACTOR,
+                                  options=ExecutorOptions(record=False))
+                    while done < n and not ex.status.terminal:
+                        ex.step()
+                        done += 1
+                    if hasattr(source, "close"):
+                        source.close()
+            return run
+
+        cases = {
+            "physics": physics,
+            "physics_control": physics_control,
+            "lockstep_function": executor(lambda: FunctionSource(geodesic)),
+            "lockstep_threaded": executor(lambda: ThreadedSource(geodesic)),
+        }
+        for name, fn in cases.items():
+            wall = timed(fn, ticks, repeats)
+            results[name] = {"us_per_tick": round(wall / ticks * 1e6, 1),
+                             "real_time_factor": round(ticks * dt / wall, 2)}
+    return {"benchmark": "sim_loop", "time_step_s": dt, "ticks": ticks, "repeats": repeats,
+            "python": platform.python_version(), "machine": platform.machine(),
+            "results": results}
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ticks", type=int, default=5000)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    print(json.dumps(main(args.ticks, args.repeats), indent=2))
