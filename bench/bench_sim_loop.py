@@ -22,9 +22,10 @@ import numpy as np
 from sim import Executor, ExecutorOptions, FunctionSource, Robot, Simulation, ThreadedSource
 from sim import quaternion as quat
 
-ATTRACTOR = np.concatenate(([0.1, -0.2, 0.3], quat.from_rotation_vector(np.array([0.4, -1.0, 2.0]))))
-GOAL = np.concatenate(([0.45, 0.15, 0.35], quat.multiply(quat.from_rotation_vector([0.35, 0.0, 0.8]),
-                                                         np.array([1.0, 0.0, 0.0, 0.0]))))
+ATTRACTOR = np.concatenate(([0.1, -0.2, 0.3], quat.from_rotation_vector([0.4, -1.0, 2.0])))
+GOAL = np.concatenate(([0.45, 0.15, 0.35],  # tool pointing down, tilted and turned
+                       quat.multiply(quat.from_rotation_vector([0.35, 0.0, 0.8]),
+                                     np.array([1.0, 0.0, 0.0, 0.0]))))
 
 
 def geodesic(x: np.ndarray, speed: float = 0.25, radius: float = 0.05) -> np.ndarray:

@@ -97,7 +97,8 @@ def validate_goal(pose, workspace: Workspace | None = None, what: str = "goal") 
     """
     x = np.asarray(pose, dtype=float)
     if x.shape != (7,):
-        raise ValueError(f"{what} must be 7 values (px, py, pz, qx, qy, qz, qw), got shape {x.shape}")
+        raise ValueError(f"{what} must be 7 values (px, py, pz, qx, qy, qz, qw), "
+                         f"got shape {x.shape}")
     if not np.all(np.isfinite(x)):
         raise ValueError(f"{what} contains NaN or infinite values: {x.tolist()}")
     n = float(np.linalg.norm(x[3:]))
@@ -364,7 +365,8 @@ class Executor:
                          f"finite {bool(np.all(np.isfinite(a)))})")
             return False
         qdot = quat.multiply(self._r_conj, self._sign * a[3:])
-        self._target = np.concatenate((a[:3], quat.angular_velocity_from_qdot(self._query_q, qdot)))
+        omega = quat.angular_velocity_from_qdot(self._query_q, qdot)
+        self._target = np.concatenate((a[:3], omega))
         self._answers += 1
         return True
 

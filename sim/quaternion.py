@@ -131,7 +131,7 @@ def to_rotation_vector(q: np.ndarray) -> np.ndarray:
 
 
 def integrate(q: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
-    """q advanced by world-frame angular velocity omega (rad/s) held for dt (s): Exp(omega dt) ⊗ q."""
+    """q turned by world-frame angular velocity omega (rad/s) for dt (s): Exp(omega dt) ⊗ q."""
     return multiply(from_rotation_vector(np.asarray(omega, dtype=float) * dt), q)
 
 
@@ -145,7 +145,7 @@ def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def angular_velocity_from_qdot(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
-    """World-frame angular velocity (rad/s) of a unit quaternion moving with qdot: 2 vec(qdot ⊗ q^*).
+    """World-frame angular velocity (rad/s) of unit q moving with qdot: 2 vec(qdot ⊗ q^*).
 
     A component of qdot along q (off the tangent space of S^3) does not contribute.
     """
@@ -153,7 +153,7 @@ def angular_velocity_from_qdot(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
 
 
 def qdot_from_angular_velocity(q: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """Quaternion time derivative (tangent to S^3 at q) for world-frame omega: 0.5 (omega, 0) ⊗ q."""
+    """Quaternion derivative (tangent to S^3 at q) for world-frame omega: 0.5 (omega, 0) ⊗ q."""
     omega = np.asarray(omega, dtype=float)
     zero = np.zeros(omega.shape[:-1] + (1,))
     return 0.5 * multiply(np.concatenate((omega, zero), axis=-1), q)

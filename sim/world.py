@@ -53,7 +53,8 @@ class RobotState:
     tool_orientation (4,) quaternion (x, y, z, w), tool_twist (6,) = (linear m/s, angular rad/s),
     jacobian (6, 7) of the tool frame origin (linear rows first), bias_torques (7,) Nm =
     gravity + Coriolis/centrifugal torques (inverse dynamics at zero joint acceleration),
-    mass_matrix (7, 7) kg m^2 of the arm joints (fingers held), time (s) = simulation time of the measurement.
+    mass_matrix (7, 7) kg m^2 of the arm joints (fingers held), time (s) = simulation time of
+    the measurement.
     """
 
     time: float
@@ -233,7 +234,7 @@ class Simulation:
         """
         f = np.asarray(force, dtype=float)
         t = np.asarray(torque, dtype=float)
-        if f.shape != (3,) or t.shape != (3,) or not (np.all(np.isfinite(f)) and np.all(np.isfinite(t))):
+        if f.shape != (3,) or t.shape != (3,) or not np.all(np.isfinite(np.concatenate((f, t)))):
             raise ValueError("force and torque must each be 3 finite values (N, Nm)")
         if not (np.isfinite(duration_s) and 0.0 <= duration_s <= 60.0):
             raise ValueError(f"duration_s must be in [0, 60] s, got {duration_s!r}")

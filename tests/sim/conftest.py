@@ -10,7 +10,7 @@ from sim import quaternion as quat
 
 
 def s3_log(q: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Log map of the unit sphere S^3 at q: the tangent vector at q pointing to y, length = angle."""
+    """Log map of the unit sphere S^3 at q: the tangent vector at q toward y, length = angle."""
     c = float(np.clip(q @ y, -1.0, 1.0))
     u = y - c * q
     n = float(np.linalg.norm(u))

@@ -202,7 +202,7 @@ def test_invalid_answer_aborts(home_robot, skill):
 
 
 BAD_GOALS = {
-    "not a unit quaternion": (np.concatenate(([0.4, 0.0, 0.4], [0.0, 0.0, 0.0, 2.0])), "unit quaternion"),
+    "not a unit quaternion": (np.array([0.4, 0.0, 0.4, 0.0, 0.0, 0.0, 2.0]), "unit quaternion"),
     "NaN": (np.concatenate(([0.4, np.nan, 0.4], DOWN)), "NaN"),
     "beyond reach": (np.concatenate(([1.2, 0.0, 0.4], DOWN)), "outside the workspace.*reach"),
     "below the floor": (np.concatenate(([0.5, 0.0, 0.01], DOWN)), "outside the workspace.*floor"),

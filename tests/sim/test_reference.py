@@ -34,7 +34,8 @@ def test_limits_hold_and_target_is_reached():
     ref = TwistReference(lim, DT)
     ref.reset(np.zeros(3), quat.IDENTITY)
     target = np.array([3.0, -2.0, 1.0, 0.0, 4.0, -4.0])  # beyond the velocity limits
-    rows = np.concatenate((run(ref, target, 800), run(ref, -target, 800), run(ref, np.zeros(6), 800)))
+    rows = np.concatenate((run(ref, target, 800), run(ref, -target, 800),
+                           run(ref, np.zeros(6), 800)))
     v, a, j = rows[:, :6], rows[:, 6:12], rows[:, 12:]
     for x, (lin, ang) in ((v, (lim.linear_velocity, lim.angular_velocity)),
                           (a, (lim.linear_acceleration, lim.angular_acceleration)),
