@@ -84,24 +84,30 @@ def mlp_jvp(ws, bs, z, t, dz):
 
 
 # --- one chart step ---------------------------------------------------------------------------
-def chart_field(m: Manifold, eta: EtaFn, c, w, t, dc, dw):
-    """F_c(w, t) and its derivative along the frames of c and w."""
-    z, dz = m.expmap_jvp(c, w, dc, dw)
+def chart_field(m: Manifold, eta: EtaFn, c, w, t, dc, dw, at_centre: bool = False):
+    """F_c(w, t) and its derivative along the frames of c and w.
+
+    ``at_centre`` (w = 0 and dw = 0, a chart's first step): F = f(c, t) and dF = df, since
+    D Log_c at c is the identity for every c."""
+    if at_centre:
+        e, de = eta(c, t, dc)
+        return m.proju_jvp(c, e, dc, de)
+    z, dz, cache = m.chart_map_jvp(c, w, dc, dw)
     e, de = eta(z, t, dz)
     xi, dxi = m.proju_jvp(z, e, dz, de)
-    return m.chart_velocity_jvp(c, w, xi, dc, dw, dxi)
+    return m.chart_velocity_jvp(c, w, xi, dc, dw, dxi, cache=cache)
 
 
 def _axpy(a, x, y):
     return None if x is None else x + a * y
 
 
-def euler_increment(m, eta, c, w, t, h, dc, dw):
-    return chart_field(m, eta, c, w, t, dc, dw)
+def euler_increment(m, eta, c, w, t, h, dc, dw, at_centre=False):
+    return chart_field(m, eta, c, w, t, dc, dw, at_centre)
 
 
-def rk4_increment(m, eta, c, w, t, h, dc, dw):
-    k1, d1 = chart_field(m, eta, c, w, t, dc, dw)
+def rk4_increment(m, eta, c, w, t, h, dc, dw, at_centre=False):
+    k1, d1 = chart_field(m, eta, c, w, t, dc, dw, at_centre)
     k2, d2 = chart_field(m, eta, c, w + 0.5 * h * k1, t + 0.5 * h, dc, _axpy(0.5 * h, dw, d1))
     k3, d3 = chart_field(m, eta, c, w + 0.5 * h * k2, t + 0.5 * h, dc, _axpy(0.5 * h, dw, d2))
     k4, d4 = chart_field(m, eta, c, w + h * k3, t + h, dc, _axpy(h, dw, d3))
@@ -136,7 +142,7 @@ def integrate(m: Manifold, eta: EtaFn, x: torch.Tensor, dx: Tangent = None, *, n
         for j in range(steps_per_chart):
             k = i * steps_per_chart + j
             t = 1.0 - k / total if reverse else k / total
-            inc, dinc = inc_fn(m, eta, c, w, t, h, dc, dw)
+            inc, dinc = inc_fn(m, eta, c, w, t, h, dc, dw, at_centre=j == 0)
             w = w + h * inc
             dw = _axpy(h, dw, dinc)
         z, dz = m.expmap_jvp(c, w, dc, dw)

@@ -181,11 +181,12 @@ class _DiffeoField(nn.Module):
     # --- the field ------------------------------------------------------------------------
     def latent_direction(self, x: torch.Tensor):
         """(u / |u|, r): the pulled-back unit direction at x and the latent distance to y*."""
-        y, ex, jex = self.psi_with_frame(x)
-        y_star = self.latent_attractor if self.eta is not None else self.attractor
-        gn, r = canonical_field(self.flow_manifold, y, y_star)
         if self.eta is None:
-            return gn, r
+            return canonical_field(self.flow_manifold, x, self.attractor)
+        # psi(x*) rides in the same batch: one integration instead of two.
+        y, ex, jex = self.psi_with_frame(torch.cat([x, self.attractor.unsqueeze(0)]))
+        y, ex, jex, y_star = y[:-1], ex[:-1], jex[:-1], y[-1]
+        gn, r = canonical_field(self.flow_manifold, y, y_star)
         u = pullback_solve(ex, jex, self.flow_manifold.tangent_basis(y), gn)
         return safe_normalize(u), r
 

@@ -2,16 +2,20 @@
 
     F    = Λ a_ref - K e_pose - D (J dq - twist_ref)          (6,) wrench at the tool, world frame
     Λ    = (J M^-1 J^T)^-1                                    Cartesian inertia at the tool
+    D    = ζ (Λ^½ K^½ + K^½ Λ^½)                              damping ratio ζ in every direction
     tau  = J^T F + N (K_n (q_home - q) - D_n dq) + tau_bias   (7,)
     N    = I - J^T pinv(J^T)                                  nullspace of the task wrench
 
 e_pose = (p - p_ref, Log(q ⊗ q_ref^*)): position error (m) and world-frame rotation-vector
 error (rad). tau_bias = gravity + Coriolis (inverse dynamics at zero acceleration). The
 command is then rate-limited (1000 Nm/s) and saturated (87/12 Nm), as the Panda requires.
-This is the structure of libfranka's `cartesian_impedance_example_controller`, with the
-reference twist as damping feed-forward and the reference acceleration through the Cartesian
-inertia (Λ a_ref, the J̇ q̇ term neglected: it is second order in the speeds), so a moving,
-accelerating reference is tracked with millimetre error without stiff gains.
+
+This is the structure of libfranka's `cartesian_impedance_example_controller`, with three
+additions: the reference twist as damping feed-forward, the reference acceleration through
+the Cartesian inertia (Λ a_ref; the J̇ q̇ term is neglected, being second order in the speeds),
+and damping shaped by Λ (the "factorization design" of Albu-Schäffer et al. 2003), because the
+Panda's apparent mass at the tool differs several-fold between directions and constant
+damping gains leave some of them underdamped (a rotation step overshot by 30 %).
 """
 
 from __future__ import annotations
@@ -30,21 +34,19 @@ _NULLSPACE_DAMPING = 1e-6  # m^2, added to the diagonal of J J^T
 
 @dataclass(frozen=True)
 class Gains:
-    """Impedance gains. Defaults are justified by `tests/sim/test_impedance.py` (see docs/sim.md).
+    """Impedance gains. Defaults are justified by `tests/sim/test_impedance.py` (docs/sim.md).
 
-    translational_stiffness  N/m      stiff enough for a few-mm tracking error at 0.5 m/s;
-                                      a 30 N push still moves the tool ~3 cm (compliant).
-    rotational_stiffness     Nm/rad
-    translational_damping    N s/m    ~critical for the ~3 kg apparent mass of the hand
-    rotational_damping       N m s/rad
-    nullspace_stiffness      Nm/rad   pulls the elbow toward the home posture
-    nullspace_damping        N m s/rad
+    translational_stiffness  N/m        1500: 2 mm tracking error at the default limits; a 30 N
+                                        push still moves the tool 2 cm (compliant, visible)
+    rotational_stiffness     Nm/rad     100: 0.6 deg tracking error at 1 rad/s, 5 rad/s^2
+    damping_ratio            1          critical in every Cartesian direction (D from Λ)
+    nullspace_stiffness      Nm/rad     10: holds the elbow near the home posture
+    nullspace_damping        N m s/rad  3
     """
 
     translational_stiffness: float = 1500.0
-    rotational_stiffness: float = 80.0
-    translational_damping: float = 120.0
-    rotational_damping: float = 6.0
+    rotational_stiffness: float = 100.0
+    damping_ratio: float = 1.0
     nullspace_stiffness: float = 10.0
     nullspace_damping: float = 3.0
 
@@ -69,7 +71,7 @@ class CartesianImpedance:
         self.torque_limits = np.array(torque_limits, dtype=float)
         self.max_torque_step = float(torque_rate_limit) * time_step  # Nm per tick
         self._k = np.repeat([gains.translational_stiffness, gains.rotational_stiffness], 3)
-        self._d = np.repeat([gains.translational_damping, gains.rotational_damping], 3)
+        self._sqrt_k = np.sqrt(self._k)
         self._eye7 = np.eye(7)
         self._error = np.zeros(6)
         self.torques = np.zeros(7)
@@ -96,12 +98,16 @@ class CartesianImpedance:
         # q ⊗ q_ref^*: the world-frame rotation from the reference to the tool.
         e[3:] = quat.to_rotation_vector(quat.multiply(q, quat.conjugate(ref_orientation)))
         jac = state.jacobian
-        wrench = -self._k * e - self._d * (state.tool_twist - ref_twist)
         jt = jac.T
+        lam_inv = jac @ np.linalg.solve(state.mass_matrix, jt)  # J M^-1 J^T = Λ^-1
+        lam_inv.flat[::7] += _NULLSPACE_DAMPING  # bounds Λ at singularities
+        w, v = np.linalg.eigh(lam_inv)
+        sqrt_lam = (v / np.sqrt(w)) @ v.T  # Λ^½
+        ks = self._sqrt_k
+        damping = self.gains.damping_ratio * (sqrt_lam * ks + ks[:, None] * sqrt_lam)
+        wrench = -self._k * e - damping @ (state.tool_twist - ref_twist)
         if ref_acceleration is not None and self.acceleration_feedforward:
-            jmj = jac @ np.linalg.solve(state.mass_matrix, jt)  # J M^-1 J^T = Λ^-1
-            jmj.flat[::7] += _NULLSPACE_DAMPING
-            wrench += np.linalg.solve(jmj, ref_acceleration)
+            wrench += (v / w) @ (v.T @ ref_acceleration)  # Λ a_ref
         # J^T pinv(J^T) = J^T (J J^T)^-1 J; the tiny damping keeps it defined at singularities.
         jjt = jac @ jt
         jjt.flat[::7] += _NULLSPACE_DAMPING

@@ -22,8 +22,8 @@ class Robot:
 
     follow_window_m / follow_window_rad: the reference is kept within this distance of the
     measured tool pose (see `TwistReference.follow`). The defaults (1 cm, 0.05 rad) are about
-    three times the largest tracking error seen at the default limits, so they never act in
-    free motion, only when the robot is held or pushed away from its reference.
+    seven times the largest tracking error at the default limits (1.5 mm, 0.006 rad), so they
+    never act in free motion, only when the robot is held or pushed away from its reference.
     """
 
     def __init__(self, sim: Simulation, *, gains: Gains = Gains(), limits: Limits = Limits(),

@@ -31,26 +31,43 @@ def _poly(s: torch.Tensor, coeffs: tuple[float, ...]) -> torch.Tensor:
     return out
 
 
+def _select(s, thr, series_fn, closed_fn):
+    """Evaluate only the branch(es) some element needs (most batches need one)."""
+    small = s < thr
+    n_small = int(small.sum())
+    if n_small == 0:
+        return closed_fn(s)
+    if n_small == small.numel():
+        return series_fn(s)
+    s_big = torch.where(small, torch.full_like(s, thr), s)
+    return tuple(torch.where(small, a, b) for a, b in zip(series_fn(s), closed_fn(s_big)))
+
+
+def _closed(s):
+    r = torch.sqrt(s)
+    cos, sinc = torch.cos(r), torch.sin(r) / r
+    return cos, sinc, (cos - sinc) / s
+
+
+def _series(s):
+    return (_poly(s, (1.0, -1 / 2, 1 / 24, -1 / 720, 1 / 40320, -1 / 3628800)),
+            _poly(s, (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800)),
+            _poly(s, (-1 / 3, 1 / 30, -1 / 840, 1 / 45360, -1 / 3991680, 1 / 518918400)))
+
+
 def cos_sinc_q2(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """cos(r), sin(r)/r and (r cos r - sin r)/r^3 for s = r^2 >= 0 (any shape)."""
-    thr = _threshold(s)
-    small = s < thr
-    s_big = torch.where(small, torch.full_like(s, thr), s)
-    r = torch.sqrt(s_big)
-    cos_b, sinc_b = torch.cos(r), torch.sin(r) / r
-    q2_b = (cos_b - sinc_b) / s_big
-    cos_s = _poly(s, (1.0, -1 / 2, 1 / 24, -1 / 720, 1 / 40320, -1 / 3628800))
-    sinc_s = _poly(s, (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800))
-    q2_s = _poly(s, (-1 / 3, 1 / 30, -1 / 840, 1 / 45360, -1 / 3991680, 1 / 518918400))
-    return (torch.where(small, cos_s, cos_b), torch.where(small, sinc_s, sinc_b),
-            torch.where(small, q2_s, q2_b))
+    return _select(s, _threshold(s), _series, _closed)
 
 
 def dq2_ds(s: torch.Tensor, sinc: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     """d q2 / d(r^2); the other two derivatives are closed: cos' = -sinc/2, sinc' = q2/2."""
     thr = _threshold(s)
     small = s < thr
-    s_big = torch.where(small, torch.full_like(s, thr), s)
+    n_small = int(small.sum())
+    ser = lambda: _poly(s, (1 / 30, -2 / 840, 3 / 45360, -4 / 3991680, 5 / 518918400))
+    if n_small == small.numel():
+        return ser()
+    s_big = torch.where(small, torch.full_like(s, thr), s) if n_small else s
     big = -(sinc + 3.0 * q2) / (2.0 * s_big)
-    ser = _poly(s, (1 / 30, -2 / 840, 3 / 45360, -4 / 3991680, 5 / 518918400))
-    return torch.where(small, ser, big)
+    return big if n_small == 0 else torch.where(small, ser(), big)

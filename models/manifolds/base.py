@@ -133,9 +133,13 @@ class Manifold(abc.ABC):
         """(Exp_x(u), its derivative along frames dx, du (..., k, n)) -> ((..., n), (..., k, n))."""
 
     @abc.abstractmethod
-    def chart_velocity_jvp(self, c, w, xi, dc, dw, dxi):
+    def chart_velocity_jvp(self, c, w, xi, dc, dw, dxi, cache=None):
         """F = D Log_c(z)[xi] at z = Exp_c(w) (the chart ODE's right-hand side, paper eq. 4),
         and its derivative along frames (None frames skip the derivative)."""
+
+    def chart_map_jvp(self, c, w, dc, dw):
+        """(Exp_c(w), its derivative, a cache that ``chart_velocity_jvp`` may reuse)."""
+        return (*self.expmap_jvp(c, w, dc, dw), None)
 
     def chart_velocity(self, c, w, xi):
         return self.chart_velocity_jvp(c, w, xi, None, None, None)[0]

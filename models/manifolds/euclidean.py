@@ -66,5 +66,5 @@ class Euclidean(Manifold):
         frames = [f for f in (dx, du) if f is not None]
         return x + u, (sum(frames) if frames else None)
 
-    def chart_velocity_jvp(self, c, w, xi, dc, dw, dxi):
+    def chart_velocity_jvp(self, c, w, xi, dc, dw, dxi, cache=None):
         return xi, dxi

@@ -106,5 +106,13 @@ class Product(Manifold):
     def expmap_jvp(self, x, u, dx, du):
         return self._map_jvp("expmap_jvp", x, u, dx, du)
 
-    def chart_velocity_jvp(self, c, w, xi, dc, dw, dxi):
-        return self._map_jvp("chart_velocity_jvp", c, w, xi, dc, dw, dxi)
+    def chart_map_jvp(self, c, w, dc, dw):
+        parts = zip(*[_split(t, self.sizes) for t in (c, w, dc, dw)])
+        outs = [f.chart_map_jvp(*p) for f, p in zip(self._factors, parts)]
+        return _cat([o[0] for o in outs]), _cat([o[1] for o in outs]), [o[2] for o in outs]
+
+    def chart_velocity_jvp(self, c, w, xi, dc, dw, dxi, cache=None):
+        parts = zip(*[_split(t, self.sizes) for t in (c, w, xi, dc, dw, dxi)])
+        caches = cache if cache is not None else [None] * len(self._factors)
+        outs = [f.chart_velocity_jvp(*p, cache=k) for f, p, k in zip(self._factors, parts, caches)]
+        return _cat([o[0] for o in outs]), _cat([o[1] for o in outs])

@@ -126,7 +126,10 @@ class Sphere(Manifold):
 
     def expmap_jvp(self, x, u, dx, du):
         s = inner(u, u, keepdim=True)
-        cos, sinc, q2 = cos_sinc_q2(s)
+        return self._expmap_jvp(x, u, dx, du, s, cos_sinc_q2(s))
+
+    def _expmap_jvp(self, x, u, dx, du, s, series):
+        cos, sinc, q2 = series
         z = cos * x + sinc * u
         if dx is None and du is None:
             return z, None
@@ -139,12 +142,21 @@ class Sphere(Manifold):
             parts.append(sinc.unsqueeze(-2) * du + _col(ds) * radial.unsqueeze(-2))
         return z, sum(parts)
 
-    def chart_velocity_jvp(self, c, w, xi, dc, dw, dxi):
+    def chart_map_jvp(self, c, w, dc, dw):
+        s = inner(w, w, keepdim=True)
+        series = cos_sinc_q2(s)
+        z, dz = self._expmap_jvp(c, w, dc, dw, s, series)
+        return z, dz, (s, series)
+
+    def chart_velocity_jvp(self, c, w, xi, dc, dw, dxi, cache=None):
         # F = D Log_c(Exp_c(w))[xi] = (r / sin r) xi + a (q w + c), with
         #   a = cos r <xi, w> - r sin r <xi, c>,  q = (1 - r cot r) / r^2,
         # derived by inverting D Exp_c(w) on the radial / perpendicular split of T_z.
-        s = inner(w, w, keepdim=True)
-        cos, sinc, q2 = cos_sinc_q2(s)
+        if cache is None:
+            s = inner(w, w, keepdim=True)
+            cos, sinc, q2 = cos_sinc_q2(s)
+        else:
+            s, (cos, sinc, q2) = cache
         p = 1.0 / sinc
         m = s * sinc
         q = -q2 / sinc

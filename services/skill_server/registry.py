@@ -42,7 +42,7 @@ def builtin_skills() -> dict[str, object]:
     ``BUILTIN_ATTRACTOR``; goal shifts move it anywhere.
     """
     attractor = torch.as_tensor(BUILTIN_ATTRACTOR, dtype=torch.float64)
-    model = models.RSDS.geodesic(pose_manifold(), attractor)
+    model = models.RSDS.geodesic(pose_manifold(), attractor, speed=0.25, goal_radius=0.05)
     model.metadata.update({"skill": "geodesic", "version": 1, "description": "geodesic field toward the attractor"})
     return {"geodesic": model}
 

@@ -10,9 +10,10 @@ from sim import quaternion as quat
 from sim.world import JOINT_TORQUE_LIMITS
 
 # Tracking a reference that Ruckig drives through full-speed reversals at the default limits
-# (0.5 m/s and 1 rad/s at once, 2 m/s^2, 5 rad/s^2). Measured: 2.0 mm, 0.6 deg.
-TRACKING_POSITION_ATOL = 0.003  # m
-TRACKING_ORIENTATION_ATOL = np.radians(1.0)  # rad
+# (0.5 m/s and 1 rad/s at once, 2 m/s^2, 5 rad/s^2). Measured: 1.5 mm, 0.34 deg (10 mm and
+# 3.5 deg without the acceleration feed-forward).
+TRACKING_POSITION_ATOL = 0.0025  # m
+TRACKING_ORIENTATION_ATOL = np.radians(0.75)  # rad
 TORQUE_STEP_ATOL = 1.0 + 1e-9  # Nm per 1 ms tick = the Panda's 1000 Nm/s
 SETTLE_ATOL = 5e-4  # m, after 0.5 s
 OVERSHOOT_ATOL = 1e-3  # m
@@ -63,7 +64,7 @@ def test_tracks_a_moving_reference_at_the_default_limits(tracking_robot):
 
 @pytest.mark.timeout(30)
 def test_step_response_settles_without_overshoot(robot):
-    """A reference 2 cm away (a step, the hardest input): reach it, damped, in 0.5 s."""
+    """A reference 2 cm away (a step, the hardest input): reach it, critically damped, in 0.5 s."""
     robot.reset()
     s = robot.state
     target = s.tool_position + np.array([0.0, 0.02, 0.0])
@@ -100,6 +101,6 @@ def test_gains_are_validated():
 
 
 def test_custom_gains_are_used(robot):
-    soft = Robot(robot.sim, gains=Gains(translational_stiffness=300.0, translational_damping=50.0))
+    soft = Robot(robot.sim, gains=Gains(translational_stiffness=300.0, damping_ratio=0.7))
     assert soft.controller.gains.translational_stiffness == 300.0
     robot.reset()

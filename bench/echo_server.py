@@ -1,0 +1,48 @@
+"""A bare Zenoh echo queryable: the floor under our own overhead in bench_zenoh_rtt.py.
+
+It uses the same pattern as our services (a FIFO channel drained by a thread of ours) but does
+no decoding and no computing: it replies with the request's payload.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+import zenoh
+
+from services.protocol.config import zenoh_config
+
+
+def main(key: str) -> int:
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    with zenoh.open(zenoh_config(role="service")) as session:
+        queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(1024))
+        token = session.liveliness().declare_token(f"{key}/alive")
+        channel = queryable.handler
+
+        def serve():
+            while True:
+                try:
+                    query = channel.recv()
+                except zenoh.ZError:
+                    return
+                try:
+                    query.reply(query.key_expr, query.payload.to_bytes() if query.payload is not None else b"")
+                finally:
+                    query.drop()
+
+        worker = threading.Thread(target=serve, daemon=True)
+        worker.start()
+        stop.wait()
+        token.undeclare()
+        queryable.undeclare()
+        worker.join(2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1]))

@@ -1,0 +1,106 @@
+"""The demonstration file: a ``.npz`` archive that loads without pickle (docs/trainer.md).
+
+Layout (every entry a plain numeric or unicode array; ``allow_pickle=False`` on load):
+
+    manifold        0-d unicode array: the manifold spec as JSON, e.g. '{"type": "sphere", "dim": 2}'
+    positions_<i>   (T_i, n) float: the i-th demonstration's states, ambient coordinates
+    velocities_<i>  (T_i, n) float: its velocities (tangent vectors, units per second)
+    dt              optional 0-d float: the sampling period in s (informative)
+
+i runs 0, 1, 2, ... without gaps. Only numpy is needed to read or write it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+_ENTRY = re.compile(r"^(positions|velocities)_(\d+)$")
+MAX_DEMOS = 1000
+
+
+class DemoFileError(ValueError):
+    """A demonstration file that does not follow the format; the message says where."""
+
+
+def save_demos(path: str | os.PathLike, manifold: dict, demos, *, dt: float | None = None) -> Path:
+    """Write ``demos`` (a list of (positions (T, n), velocities (T, n)) pairs) on ``manifold``
+    (a spec dict) to ``path`` (an ``.npz`` file). Returns the path."""
+    if not isinstance(manifold, dict):
+        raise DemoFileError(f"manifold must be a spec dict, got {type(manifold).__name__}")
+    arrays: dict[str, np.ndarray] = {"manifold": np.array(json.dumps(manifold))}
+    for i, (x, v) in enumerate(demos):
+        arrays[f"positions_{i}"] = np.asarray(x, dtype=np.float64)
+        arrays[f"velocities_{i}"] = np.asarray(v, dtype=np.float64)
+    if dt is not None:
+        arrays["dt"] = np.array(float(dt))
+    path = Path(path)
+    with open(path, "wb") as f:  # a file object, so numpy does not append '.npz' to the name
+        np.savez(f, **arrays)
+    return path
+
+
+def load_demos(path: str | os.PathLike) -> tuple[dict, list[tuple[np.ndarray, np.ndarray]]]:
+    """(manifold spec, [(positions, velocities), ...]) from a demonstration file.
+
+    Structure only is checked here (entries, dtypes, pairing); whether the demonstrations are
+    fit for training is the trainer's check at submission.
+    """
+    path = Path(path)
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise DemoFileError(f"{path}: no such file") from None
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise DemoFileError(f"{path}: not a demonstration file (.npz): {exc}") from None
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise DemoFileError(f"{path}: expected an .npz archive, found a single array")
+    with archive:
+        try:
+            return _read(archive, path)
+        except ValueError as exc:  # e.g. an object array refused because pickle is off
+            if isinstance(exc, DemoFileError):
+                raise
+            raise DemoFileError(f"{path}: {exc}") from None
+
+
+def _read(archive, path: Path):
+    names = set(archive.files)
+    if "manifold" not in names:
+        raise DemoFileError(f"{path}: missing entry 'manifold' (a JSON manifold spec)")
+    raw = archive["manifold"]
+    if raw.dtype.kind != "U" or raw.ndim != 0:
+        raise DemoFileError(f"{path}: 'manifold' must be a 0-d unicode array holding JSON")
+    try:
+        manifold = json.loads(str(raw))
+    except json.JSONDecodeError as exc:
+        raise DemoFileError(f"{path}: 'manifold' is not valid JSON ({exc})") from None
+    if not isinstance(manifold, dict):
+        raise DemoFileError(f"{path}: 'manifold' must be a JSON object")
+    indices: dict[str, set[int]] = {"positions": set(), "velocities": set()}
+    for name in names - {"manifold", "dt"}:
+        match = _ENTRY.match(name)
+        if not match:
+            raise DemoFileError(f"{path}: unexpected entry {name!r}; expected positions_<i>, velocities_<i>")
+        indices[match.group(1)].add(int(match.group(2)))
+    if indices["positions"] != indices["velocities"]:
+        odd = sorted(indices["positions"] ^ indices["velocities"])
+        raise DemoFileError(f"{path}: demonstrations {odd} lack their positions or velocities")
+    count = len(indices["positions"])
+    if indices["positions"] != set(range(count)):
+        raise DemoFileError(f"{path}: demonstrations must be numbered 0..{count - 1} without gaps")
+    if count > MAX_DEMOS:
+        raise DemoFileError(f"{path}: {count} demonstrations exceed the limit of {MAX_DEMOS}")
+    demos = []
+    for i in range(count):
+        x, v = archive[f"positions_{i}"], archive[f"velocities_{i}"]
+        for name, a in ((f"positions_{i}", x), (f"velocities_{i}", v)):
+            if a.dtype.kind != "f":
+                raise DemoFileError(f"{path}: {name} must be a float array, got {a.dtype}")
+        demos.append((x.astype(np.float64), v.astype(np.float64)))
+    return manifold, demos
