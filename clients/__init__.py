@@ -18,6 +18,7 @@ from clients.errors import (
 from clients.pose import Pose
 from clients.robot import Execution, Feedback, Result
 from clients.skill_client import SkillClient, SkillInfo, SkillSummary
+from clients.training import Progress, TrainingCanceled, TrainingFailed, TrainingJob
 
 __all__ = [
     "Execution",
@@ -25,6 +26,7 @@ __all__ = [
     "Pose",
     "Result",
     "InvalidRequest",
+    "Progress",
     "RSDSError",
     "RemoteError",
     "RequestTimeout",
@@ -33,4 +35,7 @@ __all__ = [
     "SkillInfo",
     "SkillNotFound",
     "SkillSummary",
+    "TrainingCanceled",
+    "TrainingFailed",
+    "TrainingJob",
 ]

@@ -14,6 +14,7 @@ import zenoh
 from clients.errors import InvalidRequest, RSDSError, RequestTimeout, ServiceUnavailable, error_for
 from clients.pose import Pose, as_pose
 from clients.robot import Execution, state_from_msg
+from clients.training import Progress, TrainingJob, demos_message, manifold_spec
 from services.protocol import Keys, decode, decode_array, encode, encode_array, parse_error
 from services.protocol.config import key_prefix, zenoh_config
 from services.protocol.keys import check_name
@@ -165,6 +166,33 @@ class SkillClient:
 
     def _robot_request(self, robot: str, key: str, msg: dict, timeout: float | None = None) -> dict:
         return self._request(key, msg, timeout)
+
+    # -- training -------------------------------------------------------------------------
+    def train(self, name: str, demos, *, manifold, timeout: float = 30.0, **settings) -> TrainingJob:
+        """Submit a training job for skill ``name`` to the trainer; returns a TrainingJob.
+
+        demos: a list of (positions (T, n), velocities (T, n)) pairs in ambient coordinates
+        (for a pose: metres and unit quaternions (x, y, z, w); velocities per second), all
+        ending at one goal. manifold: a spec dict, ``"S2"``, ``"R3xS3"``, ... settings: the
+        trainer's whitelist (docs/trainer.md), e.g. ``epochs=500, lr=1e-3, subsample=10``.
+        Invalid demonstrations or settings raise InvalidRequest with the reason; a full
+        queue raises ServiceUnavailable. When the job succeeds the skill servers host the
+        new version (``job.result()`` returns it).
+        """
+        msg = {"skill": _skill_name(name), "manifold": manifold_spec(manifold), "demos": demos_message(demos),
+               "settings": settings}
+        reply = self._request(self.keys.train(), msg, timeout)
+        first = Progress(reply["job"], str(reply["status"]), 0, int(reply["settings"]["epochs"]), None, None,
+                         f"queued at position {reply.get('position', 0)}")
+        return TrainingJob(self, reply["job"], reply["skill"], reply["trainer"], first)
+
+    def job(self, job: str, *, timeout: float | None = None) -> Progress:
+        """The newest progress of a training job, by id (e.g. one submitted elsewhere)."""
+        try:
+            key = self.keys.train_progress(job)
+        except ValueError as exc:
+            raise InvalidRequest(str(exc)) from None
+        return Progress.from_msg(self._request(key, {}, timeout))
 
     # -- services -----------------------------------------------------------------------
     def services(self, *, timeout: float | None = None) -> dict[str, list[str]]:

@@ -3,6 +3,7 @@
 Pure numpy + pybullet + ruckig; imports neither `services` nor `models`. See docs/sim.md.
 """
 
+from .clock import Pacer
 from .executor import (Clock, ExecutionStatus, Executor, ExecutorOptions, Feedback, Records,
                        Workspace, validate_goal)
 from .impedance import Gains
@@ -28,6 +29,7 @@ __all__ = [
     "VelocitySource",
     "FunctionSource",
     "ThreadedSource",
+    "Pacer",
     "validate_goal",
     "HOME_JOINTS",
 ]

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import quaternion as quat
+from .clock import Pacer
 from .robot import Robot
 from .source import VelocitySource
 
@@ -128,6 +129,11 @@ class ExecutorOptions:
     workspace: Workspace = field(default_factory=Workspace)
 
     def __post_init__(self) -> None:
+        try:  # accept the wire form too: "lockstep" / "realtime"
+            object.__setattr__(self, "clock", Clock(self.clock))
+        except ValueError:
+            raise ValueError(f"clock must be one of {[c.value for c in Clock]}, "
+                             f"got {self.clock!r}") from None
         for name in ("query_period_s", "position_tolerance", "orientation_tolerance",
                      "rest_linear_speed", "rest_angular_speed", "timeout_s",
                      "lockstep_answer_timeout_s", "stale_after_s", "abort_after_s"):
@@ -206,7 +212,7 @@ class Executor:
     """
 
     def __init__(self, robot: Robot, source: VelocitySource, goal, attractor, *,
-                 options: ExecutorOptions = ExecutorOptions()) -> None:
+                 options: ExecutorOptions = ExecutorOptions(), pacer: Pacer | None = None) -> None:
         self.robot = robot
         self.source = source
         self.options = options
@@ -225,9 +231,10 @@ class Executor:
         self._target = np.zeros(6)
         self._last_answer_wall: float | None = None
         self._query_sent_wall: float | None = None
-        self._start_wall: float | None = None
         self._answers = 0
-        self.overruns = 0  # REALTIME: ticks that started later than their 1 ms slot
+        # REALTIME pacing; pass the service's own Pacer to keep one schedule across executions.
+        self._own_pacer = pacer is None
+        self.pacer = pacer if pacer is not None else Pacer(robot.time_step)
         self._recorder = _Recorder() if options.record else None
         self._peak_jerk = np.zeros(2)
         self._feedback = self._make_feedback()
@@ -270,6 +277,11 @@ class Executor:
         return float(self._peak_jerk[0]), float(self._peak_jerk[1])
 
     @property
+    def overruns(self) -> int:
+        """REALTIME: ticks that began more than one period late (of the pacer's life)."""
+        return self.pacer.overruns
+
+    @property
     def answers(self) -> int:
         """Answers received from the velocity source."""
         return self._answers
@@ -291,8 +303,10 @@ class Executor:
         now = time.monotonic()
         if self.status is ExecutionStatus.ACCEPTED:
             self.status = ExecutionStatus.EXECUTING
-            self._start_wall = now
+            self._t0_sim = self.robot.sim.time  # execution time counts from the first tick
             self._last_answer_wall = now
+            if realtime and self._own_pacer:
+                self.pacer.start()
         with self._lock:
             goal, self._pending_goal = self._pending_goal, None
             cancel = self._cancel_requested
@@ -337,7 +351,7 @@ class Executor:
                                ref.orientation, ref.twist, ref.target, jerk)
         self._check_end(state, t)
         if realtime:
-            self._pace()
+            self.pacer.wait()
         return self.status
 
     # -- internals ----------------------------------------------------------------------------
@@ -391,16 +405,6 @@ class Executor:
                 self.source.submit(self._to_skill(p, q))
                 self._query_sent_wall = now
         return True
-
-    def _pace(self) -> None:
-        deadline = self._start_wall + self.ticks * self.robot.time_step
-        now = time.monotonic()
-        if now < deadline:
-            time.sleep(deadline - now)
-        elif now - deadline > self.robot.time_step:
-            self.overruns += 1
-            if now - deadline > 0.1:  # far behind: re-anchor instead of bursting to catch up
-                self._start_wall = now - self.ticks * self.robot.time_step
 
     def _errors(self, state) -> tuple[float, float]:
         g = self._goal

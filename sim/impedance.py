@@ -1,8 +1,8 @@
 """Cartesian impedance control of the tool frame, in joint torques. Pure numpy.
 
-    F    = Λ a_ref - K e_pose - D (J dq - twist_ref)          (6,) wrench at the tool, world frame
+    F    = Λ a_ref - K e_pose - D (J dq - twist_ref)          (6,) tool wrench, world frame
     Λ    = (J M^-1 J^T)^-1                                    Cartesian inertia at the tool
-    D    = ζ (Λ^½ K^½ + K^½ Λ^½)                              damping ratio ζ in every direction
+    D    = ζ (Λ^½ K^½ + K^½ Λ^½)                              damping ratio ζ everywhere
     tau  = J^T F + N (K_n (q_home - q) - D_n dq) + tau_bias   (7,)
     N    = I - J^T pinv(J^T)                                  nullspace of the task wrench
 

@@ -4,8 +4,9 @@
   trajectories resampled to the same length, divided by the length of the warping path.
 - ``velocity_mse``: mean squared error of the model's velocities on a demonstration, over
   samples and ambient coordinates.
-- ``reproduce``: the Exp-map Euler rollout from a demonstration's start, for its duration.
-- ``success_rate``: ``models.success_rate`` (1000 uniform starts on S^2, fixed seed).
+- ``reproduce``: the Exp-map Euler rollouts from the demonstrations' starts, for their durations.
+- ``stability``: ``models.success_rate`` (1000 uniform starts on S^2, fixed seed), optionally
+  with the rollouts for the pictures.
 
 Pure functions on torch tensors (float64), batched where it helps; no training code here.
 """
@@ -79,12 +80,12 @@ def velocity_mse(model, positions: torch.Tensor, velocities: torch.Tensor) -> fl
     return float(((pred - velocities) ** 2).mean())
 
 
-def reproduce(model, start: torch.Tensor, dt: float, steps: int) -> torch.Tensor:
-    """The model's Exp-map Euler rollout from ``start`` (n,): (steps + 1, n)."""
-    from models import rollout
-
+def reproduce(model, starts: torch.Tensor, dt: float, steps: list[int]) -> list[torch.Tensor]:
+    """The model's Exp-map Euler rollouts (``models.rollout``) from ``starts`` (N, n), one batch,
+    the i-th cut after ``steps[i]`` steps: a list of (steps[i] + 1, n)."""
     with torch.no_grad():
-        return rollout(model, start.unsqueeze(0), dt, steps)[:, 0]
+        paths = _models().rollout(model, starts, dt, max(steps))
+    return [paths[: k + 1, i] for i, k in enumerate(steps)]
 
 
 def max_off_manifold(manifold, path: torch.Tensor) -> float:
@@ -92,8 +93,46 @@ def max_off_manifold(manifold, path: torch.Tensor) -> float:
     return float((path - manifold.projx(path)).norm(dim=-1).max())
 
 
-def success_rate(model, **kwargs) -> float:
-    """``models.success_rate`` (fraction of 1000 uniform starts that converge, fixed seed)."""
-    from models import success_rate as _success_rate
+def stability(model, *, n_starts: int = 1000, seed: int = 0, keep_paths: bool = False) -> dict:
+    """The success rate of ``models.success_rate`` (its starts, schedule and criterion).
 
-    return _success_rate(model, **kwargs)
+    With keep_paths the rollouts are kept for the pictures: then the same starts are integrated
+    by ``models.rollout`` with ``models``' default schedule and judged by the same criterion
+    (distance to the attractor on the manifold below tol, and not off the manifold by more
+    than tol), so the rate is the one ``success_rate`` gives (tests/skills check it) and the
+    1000 rollouts are computed once.  Returns {"success_rate"} and, with keep_paths,
+    {"paths" (T, N, n) numpy, "success" (N,) bool numpy}."""
+    models = _models()
+    if not keep_paths:
+        return {"success_rate": float(models.success_rate(model, n_starts=n_starts, seed=seed))}
+    dt, steps, tol = models.default_schedule(model)
+    g = torch.Generator().manual_seed(seed)
+    x0 = model.manifold.random_uniform(n_starts, generator=g, dtype=model.dtype,
+                                       center=model.attractor, radius=1.0)
+    paths = models.rollout(model, x0, dt, steps)
+    ok = converged(model, paths[-1], tol)
+    return {"success_rate": float(ok.double().mean()), "paths": paths.numpy(),
+            "success": ok.numpy()}
+
+
+def converged(model, x: torch.Tensor, tol: float) -> torch.Tensor:
+    """(N,) bool: final states x (N, n) within tol of the attractor, on the manifold."""
+    m = model.manifold
+    on = m.projx(x)
+    d = m.dist(on, model.attractor.expand_as(on))
+    off = (x - on).norm(dim=-1) > tol
+    return (d < tol) & ~off & torch.isfinite(x).all(-1)
+
+
+def _models():
+    """The model library's rollout / success-rate functions (``models`` or its modules)."""
+    import types
+
+    import models
+
+    if all(hasattr(models, n) for n in ("rollout", "success_rate", "default_schedule")):
+        return models
+    from models import evaluate as ev  # the library's own module, before models/__init__ exports
+
+    return types.SimpleNamespace(rollout=ev.rollout, success_rate=ev.success_rate,
+                                 default_schedule=ev.default_schedule)

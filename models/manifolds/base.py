@@ -60,9 +60,23 @@ def _check_keys(spec: dict, allowed: set[str]) -> None:
         raise ValueError(f"manifold spec {spec.get('type')!r}: unknown keys {sorted(extra)}")
 
 
+_ONES: dict = {}
+
+
+def sum_last(t: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
+    """Sum over a short last axis.  A matrix-vector product with ones: about 3x faster on CPU
+    than ``sum(-1)`` for the 2-7 coordinates used here, which matters inside 32 ODE steps."""
+    key = (t.shape[-1], t.dtype, t.device)
+    ones = _ONES.get(key)
+    if ones is None:
+        ones = _ONES[key] = torch.ones(t.shape[-1], dtype=t.dtype, device=t.device)
+    out = t @ ones
+    return out.unsqueeze(-1) if keepdim else out
+
+
 def inner(u: torch.Tensor, v: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
     """Euclidean inner product over the last axis (the metric of every manifold here)."""
-    return (u * v).sum(-1, keepdim=keepdim)
+    return sum_last(u * v, keepdim)
 
 
 class Manifold(abc.ABC):

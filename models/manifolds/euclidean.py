@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import torch
 
-from .base import Manifold, _check_keys, _spec_int, register
+from .base import Manifold, _check_keys, _spec_int, register, sum_last
 
 
 def safe_norm(v: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
     """|v| over the last axis with a zero (not NaN) gradient at v = 0."""
-    n2 = (v * v).sum(-1, keepdim=keepdim)
+    n2 = sum_last(v * v, keepdim)
     pos = n2 > torch.finfo(v.dtype).tiny
     return torch.where(pos, torch.sqrt(torch.where(pos, n2, torch.ones_like(n2))),
                        torch.zeros_like(n2))

@@ -11,7 +11,7 @@ import math
 import torch
 
 from ._series import cos_sinc_q2, dq2_ds
-from .base import Manifold, _check_keys, _spec_int, inner, register
+from .base import Manifold, _check_keys, _spec_int, inner, register, sum_last
 
 # Log's ratio theta / sin(theta) uses its series in s^2 = sin^2(theta) below this.
 _LOG_SERIES_BELOW = {torch.float64: 1e-4, torch.float32: 1e-2}
@@ -19,7 +19,7 @@ _LOG_SERIES_BELOW = {torch.float64: 1e-4, torch.float32: 1e-2}
 
 def _frame_dot(frame: torch.Tensor | None, v: torch.Tensor) -> torch.Tensor | float:
     """<frame_k, v> for a frame (..., k, n) and a vector (..., n) -> (..., k); 0 for None."""
-    return 0.0 if frame is None else (frame * v.unsqueeze(-2)).sum(-1)
+    return 0.0 if frame is None else sum_last(frame * v.unsqueeze(-2))
 
 
 def _col(a):

@@ -140,6 +140,11 @@ class SkillRegistry:
             raise ProtocolError(ErrorCode.NOT_FOUND, f"unknown skill {name!r}; available: {available}")
         return skill
 
+    def version(self, name: str) -> int | None:
+        """The version served under ``name``, or None."""
+        skill = self._skills.get(name)
+        return None if skill is None else skill.version
+
     def names(self) -> list[str]:
         return sorted(self._skills)
 
@@ -162,23 +167,40 @@ class SkillRegistry:
 
     def load_file(self, path: Path) -> bool:
         """Load and host one ``.rsds`` file; a bad file is logged and skipped."""
+        loaded = self._read(path)
+        return loaded is not None and self.offer(*loaded, str(path))
+
+    def _read(self, path: Path):
+        """(name, model, version) of a valid model file, or None (logged)."""
         try:
             model = models.load_model(path)
             name, version = _name_and_version(path, model)
-        except (ValueError, OSError) as exc:
+        except Exception as exc:  # a hostile file may raise anything; it must not stop the server
             log.warning("skipping model file %s: %s", path, exc)
-            return False
-        return self.offer(name, model, version, str(path))
+            return None
+        return name, model, version
 
     def load_dir(self, directory: Path) -> int:
-        """Host the newest valid version of every skill under ``directory``; return files loaded."""
+        """Host the newest valid version of every skill under ``directory``; return skills loaded.
+
+        In the store layout ``<skill>/<version>.rsds`` the versions of a skill are tried newest
+        first, so a corrupt newest file falls back to the one before it; a flat ``<skill>.rsds``
+        is one version."""
         directory = Path(directory)
         if not directory.is_dir():
             log.info("model directory %s does not exist (yet)", directory)
             return 0
+        groups: dict[Path, list[Path]] = {}
+        for path in directory.rglob("*.rsds"):
+            groups.setdefault(path.parent if _VERSION_FILE.match(path.name) else path, []).append(path)
         loaded = 0
-        for path in sorted(directory.rglob("*.rsds"), key=_sort_key):
-            loaded += self.load_file(path)
+        for group in sorted(groups):
+            for path in sorted(groups[group], key=_sort_key, reverse=True):
+                found = self._read(path)
+                if found is not None:
+                    self.offer(*found, str(path))
+                    loaded += 1
+                    break
         return loaded
 
 

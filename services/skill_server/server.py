@@ -6,6 +6,9 @@ Queryables (see docs/protocol.md):
   <prefix>/skill/<name>/info      -> manifold, attractor, version, metadata
 Subscriber:
   <prefix>/model/<name>           a whole .rsds file; validated, then swapped in between queries
+Fetches:
+  <prefix>/store/*                the newest stored model of each skill, from every trainer (model
+                                  store) at start and whenever a trainer appears
 
 Velocity queries have a worker thread of their own, so a slow info or model load never delays
 the control loop's query; inference never runs on a Zenoh thread.
@@ -25,12 +28,16 @@ import zenoh
 
 import models
 from services.protocol import ErrorCode, ProtocolError, decode, decode_array, encode_array
+from services.protocol.keys import check_name
 from services.runtime import Service, payload_of, running, setup_logging
 from services.skill_server.registry import SkillRegistry, _name_and_version, builtin_skills
 
 log = logging.getLogger("rsds.skill_server")
 
 SERVICE = "skill_server"
+STORE_SERVICES = ("trainer",)  # services whose appearance means a model store to fetch from
+FETCH_TIMEOUT = 10.0  # s
+_FETCH = "fetch"  # a loader-queue item: ask the model stores
 
 
 class SkillServer:
@@ -40,7 +47,7 @@ class SkillServer:
         self.service = service
         self.registry = registry
         keys = service.keys
-        self._models: queue.Queue[tuple[str, bytes] | None] = queue.Queue(maxsize=16)
+        self._models: queue.Queue[tuple[str, object] | None] = queue.Queue(maxsize=16)
         service.serve(keys.velocity_any(), self._velocity)
         service.serve(keys.info_any(), self._info)
         service.serve(keys.skills(), self._skills)
@@ -49,6 +56,11 @@ class SkillServer:
         self._loader = threading.Thread(target=self._load_models, name="model-loader", daemon=True)
         self._loader.start()
         service.on_close(self._stop_loader)
+        # A trainer's token (history included) triggers a fetch of the skills we lack or have older.
+        self._stores = [service.session.liveliness().declare_subscriber(keys.alive_any(s), self._on_store, history=True)
+                        for s in STORE_SERVICES]
+        for sub in self._stores:
+            service.on_close(sub.undeclare)
 
     # -- queries -------------------------------------------------------------------------
     def _velocity(self, query: zenoh.Query) -> dict:
@@ -83,20 +95,60 @@ class SkillServer:
         except queue.Full:
             log.warning("dropping model publication on %s: loader queue full", sample.key_expr)
 
+    def _on_store(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            try:
+                self._models.put_nowait((_FETCH, str(sample.key_expr)))
+            except queue.Full:
+                log.warning("not fetching models from %s: loader queue full", sample.key_expr)
+
     def _load_models(self) -> None:
         while True:
             item = self._models.get()
             if item is None:
                 return
             key, data = item
-            self.accept_model(self.service.keys.name_at(key, 1), data, source=f"zenoh:{key}")
+            try:
+                if key == _FETCH:
+                    self.fetch_models(source=str(data))
+                else:
+                    self.accept_model(self.service.keys.name_at(key, 1), data, source=f"zenoh:{key}")
+            except Exception:  # the loader must outlive any publication
+                log.exception("model loader failed on %s", key)
+
+    def fetch_models(self, source: str = "", timeout: float = FETCH_TIMEOUT) -> int:
+        """Ask the model stores for the newest model of every skill; host those newer than ours."""
+        replies = self.service.session.get(self.service.keys.model_fetch_any(), target=zenoh.QueryTarget.ALL,
+                                           timeout=timeout)
+        swapped = 0
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                msg = decode(reply.ok.payload.to_bytes(), required=("skill", "version", "model"))
+                name, version, data = check_name("skill", msg["skill"]), msg["version"], msg["model"]
+                if not isinstance(data, bytes) or not isinstance(version, int):
+                    raise ValueError("model must be bytes and version an integer")
+            except (ValueError, ProtocolError) as exc:
+                log.warning("unreadable store reply on %s: %s", reply.ok.key_expr, exc)
+                continue
+            hosted = self.registry.version(name)
+            if hosted is not None and hosted >= version:
+                continue  # nothing newer: do not decode it again
+            swapped += self.accept_model(name, data, source=f"store:{msg.get('trainer', source)}")
+        if swapped:
+            log.info("fetched %d model(s) from the model stores (%s)", swapped, source)
+        return swapped
 
     def accept_model(self, name: str, data: bytes, source: str) -> bool:
-        """Validate a published model file and swap it in if newer; refusals are logged."""
+        """Validate a published model file and swap it in if newer; refusals are logged.
+
+        models.model_from_bytes is the validation: msgpack only (a pickle is refused unread),
+        exact keys, shapes, dtypes, finite values, attractor on the manifold, finite velocities."""
         try:
             model = models.model_from_bytes(data)
             file_name, version = _name_and_version(Path(f"{name}.rsds"), model)
-        except (ValueError, ProtocolError) as exc:
+        except Exception as exc:  # a hostile payload may raise anything; it must not stop the loader
             log.warning("refused model for %s from %s: %s", name, source, exc)
             return False
         if file_name != name:

@@ -22,7 +22,7 @@ GOAL = np.concatenate(([0.45, 0.15, 0.35],
                        quat.multiply(quat.from_rotation_vector([0.35, 0.0, 0.0]),
                                      quat.multiply(quat.from_rotation_vector([0.0, 0.0, 0.8]),
                                                    DOWN))))
-STARTS = {  # joint offsets from home (rad); the tool starts 36-111 degrees from the goal
+STARTS = {  # joint offsets from home (rad); the tool starts 0.15-0.33 m, 36-111 deg from the goal
     "home": np.zeros(7),
     "right": np.array([0.5, 0.2, 0.0, -0.1, 0.0, 0.2, -0.8]),
     "high": np.array([-0.4, -0.1, 0.3, 0.3, 0.2, -0.2, 1.0]),
@@ -185,6 +185,14 @@ def test_cancel_from_another_thread(home_robot, skill):
     for _ in range(400):  # idle: the robot brakes to a hold
         home_robot.tick()
     np.testing.assert_allclose(home_robot.reference.twist, 0.0, atol=1e-12)
+
+
+def test_options_are_validated():
+    assert ExecutorOptions(clock="realtime").clock is Clock.REALTIME
+    with pytest.raises(ValueError, match="clock must be one of"):
+        ExecutorOptions(clock="fast")
+    with pytest.raises(ValueError, match="stale_after_s"):
+        ExecutorOptions(stale_after_s=-1.0)
 
 
 def test_timeout_aborts(home_robot, skill):

@@ -1,0 +1,68 @@
+"""Rollouts and the success-rate metric (DESIGN.md section 6).
+
+Success rate: ``n_starts`` initial states drawn uniformly on the manifold (Euclidean factors:
+uniform in the cube attractor +- ``radius``) with a fixed seed, integrated by Exp-map Euler
+steps ``x <- Exp_x(dt * xdot(x))`` for ``steps`` steps; a start succeeds if its geodesic
+distance to the attractor is below ``tol`` at the end.
+
+Why a fixed horizon means something: away from the goal the speed is bounded below,
+|xdot| >= speed * exp(-kappa_max) * tanh(r / goal_radius) (the RBF's kappa is bounded), so a
+trajectory cannot stall; the defaults give a horizon T = dt * steps of ``horizon_lengths``
+times the time that the far-field speed needs for half a great circle (pi), and a tolerance
+of twice the goal radius (inside it the speed drops smoothly to 0).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+def rollout(model, x0, dt: float, steps: int) -> torch.Tensor:
+    """Exp-map Euler rollouts: x0 (N, n) -> (steps + 1, N, n).
+
+    The Exp is that of ``model.rollout_manifold`` (plain addition for the unprojected
+    EuclideanFlow, which is why it leaves a sphere)."""
+    m = model.rollout_manifold
+    x = torch.as_tensor(x0).to(model.dtype)
+    out = [x]
+    with torch.no_grad():
+        for _ in range(steps):
+            x = m.projx(m.expmap(x, dt * model.velocity(x)))
+            out.append(x)
+    return torch.stack(out)
+
+
+def default_schedule(model, horizon_lengths: float = 4.0, steps: int = 400):
+    """(dt, steps, tol) used by ``success_rate`` when not given (see the module docstring)."""
+    hp = model.hyper
+    horizon = horizon_lengths * math.pi / hp["speed"]
+    return horizon / steps, steps, 2.0 * hp["goal_radius"]
+
+
+def success_rate(model, n_starts: int = 1000, seed: int = 0, dt: float | None = None,
+                 steps: int | None = None, tol: float | None = None, radius: float = 1.0,
+                 return_final: bool = False):
+    """Fraction of uniform starts within ``tol`` of the attractor after ``steps`` Euler steps.
+
+    With return_final=True returns (rate, starts (N, n), final distances (N,))."""
+    d_dt, d_steps, d_tol = default_schedule(model)
+    dt = d_dt if dt is None else dt
+    steps = d_steps if steps is None else steps
+    tol = d_tol if tol is None else tol
+    g = torch.Generator().manual_seed(seed)
+    x0 = model.manifold.random_uniform(n_starts, generator=g, dtype=model.dtype,
+                                       center=model.attractor, radius=radius)
+    m = model.rollout_manifold
+    x = x0
+    with torch.no_grad():
+        for _ in range(steps):
+            x = m.projx(m.expmap(x, dt * model.velocity(x)))
+        on = model.manifold.projx(x)
+        d = model.manifold.dist(on, model.attractor.expand_as(on))
+        # a state off the manifold has not reached the attractor on it
+        off = (x - on).norm(dim=-1) > tol
+        ok = (d < tol) & ~off & torch.isfinite(x).all(-1)
+    rate = ok.double().mean().item()
+    return (rate, x0, d) if return_final else rate
