@@ -92,6 +92,7 @@ class SimService:
         self.query_period = query_period
         self.sim = sim.Simulation(gui=gui)
         self.robot = sim.Robot(self.sim)
+        self.pacer = sim.Pacer(self.sim.time_step)  # one schedule across idle holding and executions
         self._commands: queue.Queue = queue.Queue()
         self._goals: dict[str, Goal] = {}  # every goal of this run, for result queries
         self._active: Goal | None = None
@@ -153,7 +154,7 @@ class SimService:
         source = RemoteVelocitySource(self.service.session, self.keys, skill)
 
         def start() -> None:
-            executor = sim.Executor(self.robot, source, goal, attractor, options=options)
+            executor = sim.Executor(self.robot, source, goal, attractor, options=options, pacer=self.pacer)
             new = Goal(gid, skill, executor, source)
             old = self._active
             if old is not None and old.result is None:
@@ -293,8 +294,6 @@ class SimService:
             self._active = None
 
     def run(self, stop: threading.Event) -> None:
-        dt = self.sim.time_step
-        anchor, idle_ticks = time.monotonic(), 0
         last_state = 0.0
         while not stop.is_set():
             self._drain()
@@ -305,15 +304,9 @@ class SimService:
                     self._finish(goal)
                 elif time.monotonic() - goal.last_feedback >= FEEDBACK_PERIOD:
                     self._publish_feedback(goal)
-                anchor, idle_ticks = time.monotonic(), 0
             else:
-                self.robot.tick()  # hold where the reference is, in real time
-                idle_ticks += 1
-                delay = anchor + idle_ticks * dt - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                elif delay < -0.1:
-                    anchor, idle_ticks = time.monotonic(), 0
+                self.robot.tick()  # hold where the reference is (braking within limits), in real time
+                self.pacer.wait()
             now = time.monotonic()
             if now - last_state >= STATE_PERIOD:
                 self._state_msg = self._make_state()

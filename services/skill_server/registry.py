@@ -85,9 +85,16 @@ class HostedSkill:
             bad = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
             raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"state {bad} contains NaN or Inf")
         xt = torch.from_numpy(np.array(x, dtype=np.float64))
-        reason = self.model.manifold.check_point(xt, atol=ON_MANIFOLD_ATOL)
-        if reason:
-            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"state off {self.model.manifold}: {reason}")
+        manifold = self.model.manifold
+        if manifold.check_point(xt, atol=ON_MANIFOLD_ATOL):
+            # the slow path, only to name the first bad row
+            row = next(i for i in range(n_states) if manifold.check_point(xt[i:i + 1], atol=ON_MANIFOLD_ATOL))
+            reason = manifold.check_point(xt[row:row + 1], atol=ON_MANIFOLD_ATOL)
+            raise ProtocolError(
+                ErrorCode.INVALID_ARGUMENT,
+                f"state {row} is off {manifold}: {reason} (sphere factors, e.g. a quaternion (x, y, z, w), "
+                "must have unit norm)",
+            )
         return self.model.manifold.projx(xt).numpy()
 
     def velocity(self, x: np.ndarray) -> np.ndarray:

@@ -14,6 +14,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from models.field import frechet_mean
 from models.manifolds import Manifold, manifold_from_spec
 from services.protocol import ErrorCode, ProtocolError, decode_array
 from services.protocol.keys import check_name
@@ -59,20 +60,43 @@ def _choice(choices):
     return lambda v: None if v in choices else f"must be one of {', '.join(choices)}"
 
 
+def _opt(check):
+    return lambda v: None if v is None else check(v)
+
+
+# Keys a worker passes to models.train under the same name; the others are the trainer's own.
 SETTINGS: dict[str, Setting] = {
     "method": Setting("rsds", _choice(METHODS), "model kind"),
     "epochs": Setting(2000, _int(1, 100_000), "training epochs"),
     "lr": Setting(1e-3, _float(0.0, 1.0, open_low=True), "Adam learning rate"),
-    "lr_decay_epoch": Setting(1000, _int(1, 1_000_000), "epoch of the x0.1 learning-rate step"),
-    "width": Setting(None, _int(1, 1024, optional=True), "hidden width (null: the method's default)"),
-    "seed": Setting(0, _int(0, 2**31 - 1), "random seed"),
-    "subsample": Setting(1, _int(1, 1000), "keep every k-th sample of each demonstration"),
+    "lr_decay_epoch": Setting(1000, _int(0, 1_000_000), "epoch of the x0.1 learning-rate step (0: none)"),
+    "width": Setting(None, _int(1, 1024, optional=True), "hidden width (null: 32, or 16 on 6-D manifolds)"),
+    "seed": Setting(0, _int(0, 2**31 - 1), "random seed of training and validation"),
+    "samples_per_demo": Setting(100, _int(2, 100_000, optional=True),
+                                "subsample each demonstration evenly to this many samples (null: all)"),
+    "holdout": Setting(0, _int(0, 1), "hold the last demonstration out and report its velocity MSE"),
+    "n_centers": Setting(20, _int(0, 4096), "RBF centres of the magnitude"),
+    "goal_radius": Setting(None, _opt(_float(0.0, 100.0, open_low=True)),
+                           "radius of the smooth stop at the goal (null: 5% of the data extent)"),
+    "hidden_layers": Setting(None, _int(1, 16, optional=True), "hidden layers of the flow's MLP"),
+    "n_charts": Setting(None, _int(1, 256, optional=True), "charts of the dynamic chart method"),
+    "steps_per_chart": Setting(None, _int(1, 4096, optional=True), "Euler steps per chart"),
+    "layer_lipschitz": Setting(None, _opt(_float(0.0, 1e6, open_low=True)), "spectral bound of each layer"),
+    "kappa_max": Setting(None, _opt(_float(0.0, 50.0, open_low=True)), "bound of the RBF exponent"),
+    "goal_tolerance": Setting(None, _opt(_float(0.0, 100.0, open_low=True)),
+                              "largest distance of a demonstration's end from the common goal "
+                              "(null: 2% of the data extent)"),
     "min_success_rate": Setting(0.9, _float(0.0, 1.0), "validation: fraction of sampled starts that must converge"),
     "n_starts": Setting(1000, _int(1, 100_000), "validation: number of sampled starts"),
-    "goal_tolerance": Setting(0.05, _float(0.0, 10.0, open_low=True),
-                              "largest distance between a demonstration's end and the common goal"),
     "threads": Setting(1, _int(1, 256), "torch threads of the worker"),
 }
+# models.train's keyword for each setting it takes (the rest stay in the trainer).
+TRAIN_KWARGS = {"method": "method", "epochs": "epochs", "lr": "lr", "lr_decay_epoch": "lr_decay_epoch",
+                "width": "width", "seed": "seed", "samples_per_demo": "samples_per_demo",
+                "n_centers": "n_centers", "goal_radius": "goal_radius", "hidden_layers": "hidden_layers",
+                "n_charts": "n_charts", "steps_per_chart": "steps_per_chart",
+                "layer_lipschitz": "layer_lipschitz", "kappa_max": "kappa_max",
+                "goal_tolerance": "goal_tol", "threads": "num_threads"}
 
 
 def check_settings(settings: Any) -> dict:
@@ -90,7 +114,7 @@ def check_settings(settings: Any) -> dict:
         reason = spec.check(value)
         if reason is not None:
             raise _invalid(f"setting {name} {reason}, got {value!r}")
-        out[name] = float(value) if isinstance(spec.default, float) else value
+        out[name] = float(value) if isinstance(value, float) or (isinstance(spec.default, float) and value is not None) else value
     return out
 
 
@@ -123,7 +147,7 @@ def decode_demos(raw: Any) -> list[tuple[np.ndarray, np.ndarray]]:
     return demos
 
 
-def check_demos(demos: list, manifold: Manifold, goal_tolerance: float) -> list[tuple[np.ndarray, np.ndarray]]:
+def check_demos(demos: list, manifold: Manifold, goal_tolerance: float | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
     """Refuse demonstrations unfit for training; return them as float64, projected."""
     if not demos:
         raise _invalid("no demonstrations: send at least one")
@@ -167,22 +191,20 @@ def check_demos(demos: list, manifold: Manifold, goal_tolerance: float) -> list[
     return out
 
 
-def _check_goals(demos, manifold: Manifold, tolerance: float) -> None:
-    """All demonstrations must end at one goal: each end within ``tolerance`` of their mean."""
+def _check_goals(demos, manifold: Manifold, tolerance: float | None) -> None:
+    """All demonstrations must end at one goal: each end within ``tolerance`` of their Karcher
+    mean (default: 2% of the data's extent, as models.train checks it)."""
     ends = torch.from_numpy(np.stack([x[-1] for x, _ in demos]))
-    goal = manifold.projx(ends.mean(0, keepdim=True))
+    goal = frechet_mean(manifold, ends, ends[0])
     dist = manifold.dist(ends, goal.expand_as(ends))
-    if not torch.isfinite(dist).all():  # e.g. antipodal ends on a sphere: no common goal at all
+    if not torch.isfinite(dist).all():
         raise _invalid("inconsistent goals: the demonstrations' ends have no common mean on the manifold")
+    if tolerance is None:
+        extent = max(float(manifold.dist(torch.from_numpy(x), goal.expand(len(x), -1)).max()) for x, _ in demos)
+        tolerance = 0.02 * extent + 1e-9
     worst = int(torch.argmax(dist))
     if float(dist[worst]) > tolerance:
         raise _invalid(
             f"inconsistent goals: demonstration {worst} ends {float(dist[worst]):.3g} from the common goal "
-            f"(goal_tolerance {tolerance:g}); shift the demonstrations to one target"
+            f"(tolerance {tolerance:.3g}); shift the demonstrations to one target"
         )
-
-
-def goal_of(demos, manifold: Manifold) -> np.ndarray:
-    """The common end of checked demonstrations (the attractor x*)."""
-    ends = torch.from_numpy(np.stack([x[-1] for x, _ in demos]))
-    return manifold.projx(ends.mean(0)).numpy()

@@ -55,32 +55,20 @@ def emit(event: dict) -> None:
         os._exit(ORPHANED)
 
 
-def subsample(demos, k: int):
-    """Every k-th sample, always keeping the last (the goal)."""
-    if k <= 1:
-        return demos
-    out = []
-    for x, v in demos:
-        idx = list(range(0, len(x), k))
-        if idx[-1] != len(x) - 1:
-            idx.append(len(x) - 1)
-        out.append((x[idx], v[idx]))
-    return out
-
-
 def run(folder: Path) -> int:
     from services.trainer.jobs import MODEL_FILE, read_job
+    from services.trainer.validation import TRAIN_KWARGS
 
     spec, demos = read_job(folder)
     settings = spec["settings"]
-    import torch
 
-    torch.set_num_threads(int(settings.get("threads", 1)))
     import models
     from models.manifolds import manifold_from_spec
 
     manifold = manifold_from_spec(spec["manifold"])
-    demos = subsample(demos, int(settings.get("subsample", 1)))
+    validation = None
+    if settings.get("holdout") and len(demos) > 1:
+        demos, validation = demos[:-1], demos[-1:]
     epochs = int(settings["epochs"])
     emit({"event": "started", "epochs": epochs})
     t0 = time.monotonic()
@@ -94,15 +82,14 @@ def run(folder: Path) -> int:
                   "elapsed": now - t0})
         return None
 
-    kwargs = {k: settings[k] for k in ("method", "epochs", "lr", "lr_decay_epoch", "seed") if k in settings}
-    if settings.get("width") is not None:
-        kwargs["width"] = settings["width"]
-    model = models.train(demos, manifold, progress=False, callback=callback, **kwargs)
-    model.metadata.update({
-        "skill": spec["skill"], "job": spec["job"], "trained_at": time.time(),
-        "train_seconds": time.monotonic() - t0, "settings": settings,
-        "demonstrations": len(demos), "samples": int(sum(len(x) for x, _ in demos)),
-    })
+    # None means "the library's default": pass only what was chosen (samples_per_demo: None is "all").
+    kwargs = {TRAIN_KWARGS[k]: v for k, v in settings.items()
+              if k in TRAIN_KWARGS and (v is not None or k == "samples_per_demo")}
+    model = models.train(demos, manifold, progress=False, callback=callback, validation=validation, **kwargs)
+    meta = model.metadata
+    if "version" in meta:  # the library's version; "version" is the model version in the store
+        meta["library_version"] = meta.pop("version")
+    meta.update({"skill": spec["skill"], "job": spec["job"], "settings": settings})
     tmp = folder / f".{MODEL_FILE}.tmp"
     tmp.write_bytes(models.model_to_bytes(model))
     os.replace(tmp, folder / MODEL_FILE)

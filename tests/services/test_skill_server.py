@@ -79,7 +79,7 @@ BAD_STATES = [
     ("wrong dimension", np.zeros((1, 6)), "7 coordinates"),
     ("NaN", np.array([[np.nan, 0, 0, 0, 0, 0, 1]]), "NaN or Inf"),
     ("Inf", np.array([[0, np.inf, 0, 0, 0, 0, 1]]), "NaN or Inf"),
-    ("non-unit quaternion", np.array([[0.5, 0, 0.4, 0, 0, 0, 1.5]]), "norm"),
+    ("non-unit quaternion", np.array([[0.5, 0, 0.4, 0, 0, 0, 1.5]]), "state 0 is off R3xS3"),
     ("empty batch", np.zeros((0, 7)), "empty batch"),
     ("oversized batch", np.tile(GOAL, (10_001, 1)), "exceeds the limit"),
     ("3-D array", np.zeros((2, 2, 7)), "shape"),
