@@ -45,3 +45,19 @@ services:
       timeout: 5s
       retries: 3
       start_period: 20s
+
+  trainer:
+    <<: *service
+    command: ["rsds", "serve", "trainer"]
+    environment:
+      RSDS_MODELS: "var/models"   # the model store: <skill>/<version>.rsds, shared with skill-server
+      RSDS_JOBS: "var/jobs"
+      RSDS_TRAIN_CONCURRENCY: "1"
+      RSDS_TRAIN_QUEUE: "8"
+      RSDS_LOG_LEVEL: "INFO"
+    healthcheck:
+      test: ["CMD", "rsds", "health", "trainer"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 20s

@@ -160,14 +160,22 @@ class Stack:
             self.wait_running(wait)
             return 0
         proc = subprocess.Popen([*cmd, "-n"], cwd=self.root)
+        # SIGTERM to us means the same as Ctrl-C: stop the whole stack.
+        previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
         try:
             return proc.wait()
-        except KeyboardInterrupt:  # Ctrl-C: supervisord got SIGINT too and stops its children
+        except KeyboardInterrupt:
+            # A terminal's Ctrl-C reached supervisord too; a signal sent to us alone did not.
+            # Either way one SIGTERM makes it stop every service and exit.
+            proc.send_signal(signal.SIGTERM)
             try:
-                return proc.wait(30)
+                proc.wait(60)
             except subprocess.TimeoutExpired:
-                proc.terminate()
-                return proc.wait()
+                proc.kill()
+                proc.wait()
+            return 0
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
     def wait_running(self, timeout: float) -> None:
         """Until every program is RUNNING (past its startsecs), or raise with the laggards."""
