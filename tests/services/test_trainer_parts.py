@@ -1,0 +1,132 @@
+"""The trainer's parts without processes: submission checks, the demonstration file, the store."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+
+import numpy as np
+import pytest
+
+from services.protocol import ErrorCode, ProtocolError
+from services.trainer.demofile import DemoFileError, load_demos, save_demos
+from services.trainer.store import ModelStore
+from services.trainer.validation import SETTINGS, check_demos, check_manifold, check_settings, check_skill
+
+S2 = {"type": "sphere", "dim": 2}
+
+
+def arc_demo(start_angle: float, n: int = 20, goal=(0.0, 0.0, 1.0)):
+    """A great-circle arc on S^2 from polar angle ``start_angle`` (rad) to the north pole."""
+    theta = np.linspace(start_angle, 0.0, n)
+    x = np.stack([np.sin(theta), np.zeros(n), np.cos(theta)], axis=1)
+    v = np.stack([np.cos(theta), np.zeros(n), -np.sin(theta)], axis=1) * (-1.0)
+    v[-1] = 0.0
+    return x, v
+
+
+def good_demos():
+    return [arc_demo(1.0), arc_demo(0.8), arc_demo(1.2)]
+
+
+def refusal(fn, *args) -> str:
+    with pytest.raises(ProtocolError) as err:
+        fn(*args)
+    assert err.value.code == ErrorCode.INVALID_ARGUMENT
+    return err.value.message
+
+
+def test_good_demonstrations_pass_projected():
+    m = check_manifold(S2)
+    x, v = good_demos()[0]
+    noisy = [(x * 1.0002, v + 0.01 * x)] + good_demos()[1:]  # slightly off: projected back
+    out = check_demos(noisy, m)
+    np.testing.assert_allclose(np.linalg.norm(out[0][0], axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.sum(out[0][0] * out[0][1], axis=1), 0.0, atol=1e-12)
+
+
+BAD_DEMOS = [
+    ("empty list", lambda: [], "no demonstrations"),
+    ("empty demonstration", lambda: [(np.zeros((0, 3)), np.zeros((0, 3)))], "is empty"),
+    ("NaN", lambda: [good_demos()[0]] + [(np.where(np.arange(3) == 1, np.nan, good_demos()[1][0]), good_demos()[1][1])],
+     "NaN or Inf"),
+    ("wrong dimension", lambda: [(np.ones((5, 2)), np.ones((5, 2)))], "wrong dimension"),
+    ("off the manifold", lambda: [(2.0 * good_demos()[0][0], good_demos()[0][1])], "off the manifold"),
+    ("single sample", lambda: [(good_demos()[0][0][-1:], good_demos()[0][1][-1:])], "single sample"),
+    ("inconsistent goals", lambda: good_demos() + [(arc_demo(1.0)[0][::-1].copy(), arc_demo(1.0)[1])],
+     "inconsistent goals"),
+    ("shape mismatch", lambda: [(good_demos()[0][0], good_demos()[0][1][:-1])], "do not match"),
+    ("integers", lambda: [(np.ones((5, 3), dtype=np.int64), np.ones((5, 3)))], "float"),
+]
+
+
+@pytest.mark.parametrize("case, demos, words", BAD_DEMOS, ids=[c[0] for c in BAD_DEMOS])
+def test_bad_demonstrations_are_refused_with_a_reason(case, demos, words):
+    message = refusal(check_demos, demos(), check_manifold(S2))
+    assert words in message, f"{case}: {message}"
+
+
+def test_settings_whitelist():
+    s = check_settings({"epochs": 10, "lr": 0.01})
+    assert s["epochs"] == 10 and s["lr"] == 0.01 and s["method"] == "rsds"
+    assert set(s) == set(SETTINGS)
+    assert "bogus" in refusal(check_settings, {"bogus": 1, "epochs": 3})
+    assert "epochs" in refusal(check_settings, {"epochs": 0})
+    assert "epochs" in refusal(check_settings, {"epochs": 2.5})
+    assert "lr" in refusal(check_settings, {"lr": float("nan")})
+    assert "method" in refusal(check_settings, {"method": "magic"})
+    assert "min_success_rate" in refusal(check_settings, {"min_success_rate": 1.5})
+
+
+def test_skill_and_manifold_are_checked():
+    assert check_skill("angle") == "angle"
+    assert "invalid skill name" in refusal(check_skill, "a/b")
+    assert "manifold" in refusal(check_manifold, {"type": "torus"})
+    assert "manifold" in refusal(check_manifold, "S2")
+
+
+def test_demo_file_round_trip_without_pickle(tmp_path):
+    path = save_demos(tmp_path / "d.npz", S2, good_demos(), dt=0.01)
+    manifold, demos = load_demos(path)
+    assert manifold == S2 and len(demos) == 3
+    for (x, v), (x0, v0) in zip(demos, good_demos()):
+        np.testing.assert_array_equal(x, x0)
+        np.testing.assert_array_equal(v, v0)
+
+
+def test_demo_file_refusals(tmp_path):
+    bad = tmp_path / "bad.npz"
+    with open(bad, "wb") as f:  # an object array needs pickle: refused
+        np.savez(f, manifold=np.array(json.dumps(S2)), positions_0=np.array([object()]), velocities_0=np.zeros((2, 3)))
+    with pytest.raises(DemoFileError, match="pickle|float"):
+        load_demos(bad)
+    with open(bad, "wb") as f:
+        np.savez(f, manifold=np.array(json.dumps(S2)), positions_0=np.zeros((2, 3)))
+    with pytest.raises(DemoFileError, match="lack"):
+        load_demos(bad)
+    bad.write_bytes(pickle.dumps({"manifold": S2}))
+    with pytest.raises(DemoFileError, match="not a demonstration file"):
+        load_demos(bad)
+    with pytest.raises(DemoFileError, match="no such file"):
+        load_demos(tmp_path / "missing.npz")
+
+
+def test_store_versions_are_atomic_and_increasing(tmp_path):
+    store = ModelStore(tmp_path / "models")
+    assert store.newest("a") is None and store.skills() == []
+    v1, p1 = store.install("a", lambda v: f"model {v}".encode())
+    v2, p2 = store.install("a", lambda v: f"model {v}".encode())
+    assert (v1, v2) == (1, 2) and p2.name == "2.rsds"
+    assert store.newest("a") == (2, b"model 2")
+    assert store.newest("a", valid=lambda data: data == b"model 1") == (1, b"model 1")
+    (p2.parent / ".incoming-x.tmp").write_bytes(b"half")
+    assert store.clean_temporaries() == 1
+    assert sorted(os.listdir(p2.parent)) == ["1.rsds", "2.rsds"] and store.skills() == ["a"]
+    # a version taken by someone else in between is not overwritten
+    def racing(v):
+        if v == 3 and not store.path("a", 3).exists():
+            store.path("a", 3).write_bytes(b"other writer")
+        return f"model {v}".encode()
+    v, _ = store.install("a", racing)
+    assert v == 4 and store.path("a", 3).read_bytes() == b"other writer"
