@@ -25,7 +25,7 @@ GOAL_A = Pose((0.45, 0.25, 0.35), (1.0, 0.0, 0.0, 0.0))
 GOAL_B = Pose((0.50, -0.20, 0.30), (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0))
 SHIFT_AFTER = 1.0  # s of execution
 PUSH_AFTER = 2.2  # s
-PUSH = (0.0, 30.0, 0.0)  # N, world frame
+PUSH = (0.0, 0.0, 30.0)  # N, world frame: upward, across the motion
 PUSH_DURATION = 0.2  # s
 
 
@@ -114,8 +114,8 @@ def _pictures(out: Path, snapshots: dict, rec: dict, goal_a: Pose, goal_b: Pose)
     if not rec:
         return
     t, measured, reference = rec["time"].reshape(-1), rec["measured"], rec["reference"]
-    fig = plt.figure(figsize=(12, 4.5))
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    fig = plt.figure(figsize=(15, 4.5))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
     ax.plot(*measured[:, :3].T, label="tool (measured)")
     ax.plot(*reference[:, :3].T, "--", label="reference (Ruckig)")
     ax.scatter(*goal_a.position, marker="x", color="gray", label="goal A (before shift)")
@@ -123,17 +123,19 @@ def _pictures(out: Path, snapshots: dict, rec: dict, goal_a: Pose, goal_b: Pose)
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
     ax.legend(fontsize=8)
     ax.set_title("tool path")
-    ax2 = fig.add_subplot(1, 2, 2)
     goal = np.where((t >= SHIFT_AFTER)[:, None], np.array(goal_b.position), np.array(goal_a.position))
-    ax2.plot(t, np.linalg.norm(measured[:, :3] - goal, axis=1) * 1e3, label="position error [mm]")
     q_goal = np.where((t >= SHIFT_AFTER)[:, None], np.array(goal_b.orientation), np.array(goal_a.orientation))
     dots = np.clip(np.abs(np.sum(measured[:, 3:] * q_goal, axis=1)), 0, 1)
-    ax2.plot(t, np.degrees(2 * np.arccos(dots)) * 10, label="orientation error [0.1 deg]")
-    ax2.axvline(SHIFT_AFTER, color="gray", ls=":", label="goal shift")
-    ax2.axvspan(PUSH_AFTER, PUSH_AFTER + PUSH_DURATION, color="orange", alpha=0.3, label="30 N push")
-    ax2.set_xlabel("execution time [s]"), ax2.set_yscale("symlog", linthresh=1.0)
-    ax2.legend(fontsize=8)
-    ax2.set_title("errors to the current goal")
+    errors = [("position error [mm]", np.linalg.norm(measured[:, :3] - goal, axis=1) * 1e3, 10.0),
+              ("orientation error [deg]", np.degrees(2 * np.arccos(dots)), 2.0)]
+    for i, (label, err, tol) in enumerate(errors):
+        axe = fig.add_subplot(1, 3, 2 + i)
+        axe.plot(t, np.maximum(err, 1e-2), label=label)
+        axe.axhline(tol, color="green", ls="--", lw=0.8, label="tolerance")
+        axe.axvline(SHIFT_AFTER, color="gray", ls=":", label="goal shift")
+        axe.axvspan(PUSH_AFTER, PUSH_AFTER + PUSH_DURATION, color="orange", alpha=0.3, label="30 N push")
+        axe.set_xlabel("execution time [s]"), axe.set_yscale("log"), axe.set_title(label + " to the current goal")
+        axe.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "path_and_errors.png", dpi=110)
     plt.close(fig)

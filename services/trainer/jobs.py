@@ -4,6 +4,7 @@
     <jobs>/<job>/demos.npz     the checked demonstrations (services/trainer/demofile.py format)
     <jobs>/<job>/status.json   the newest progress message (what a restarted trainer reports)
     <jobs>/<job>/worker.log    the worker's stderr
+    <jobs>/<job>/worker.pid    the worker's process id, while it runs
     <jobs>/<job>/model.rsds    the trained model, written by the worker, whole or not at all
 
 Nothing here is pickled: JSON and ``.npz`` loaded with ``allow_pickle=False``.
@@ -22,8 +23,8 @@ from services.trainer.demofile import load_demos, save_demos
 QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELED = "queued", "running", "succeeded", "failed", "canceled"
 TERMINAL = (SUCCEEDED, FAILED, CANCELED)
 
-JOB_FILE, DEMOS_FILE, STATUS_FILE, LOG_FILE, MODEL_FILE = (
-    "job.json", "demos.npz", "status.json", "worker.log", "model.rsds")
+JOB_FILE, DEMOS_FILE, STATUS_FILE, LOG_FILE, MODEL_FILE, PID_FILE = (
+    "job.json", "demos.npz", "status.json", "worker.log", "model.rsds", "worker.pid")
 
 
 def write_json(path: Path, obj: dict) -> None:

@@ -110,6 +110,7 @@ class Trainer:
         self._queue: collections.deque[Job] = collections.deque()
         self._cond = threading.Condition()
         self._stopping = False
+        self._valid: dict[str, bool] = {}  # sha256 of a stored file -> whether it loads
         keys = service.keys
         self._recover()
         store.clean_temporaries()
@@ -208,6 +209,7 @@ class Trainer:
             proc = subprocess.Popen([sys.executable, "-m", "services.trainer.worker", str(job.folder.resolve())],
                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err, env=env,
                                     cwd=str(_REPO))
+        (job.folder / J.PID_FILE).write_text(str(proc.pid))
         with self._cond:
             job.proc = proc
             if job.cancel_requested:  # canceled between dequeue and start
@@ -228,6 +230,7 @@ class Trainer:
                 error = str(event.get("message", "unknown error"))[:500]
         proc.stdout.close()
         rc = proc.wait()
+        (job.folder / J.PID_FILE).unlink(missing_ok=True)
         with self._cond:
             job.proc = None
             if job.cancel_requested:
@@ -347,7 +350,7 @@ class Trainer:
         for skill in skills:
             if not _safe_chunk(skill):
                 continue
-            newest = self.store.newest(skill)
+            newest = self.store.newest(skill, valid=self._loads)
             if newest is None:
                 continue
             version, data = newest
@@ -358,6 +361,23 @@ class Trainer:
         if not found and name != "*":
             raise ProtocolError(ErrorCode.NOT_FOUND, f"no stored model for skill {name!r}; stored: "
                                 f"{', '.join(self.store.skills()) or 'none'}")
+
+
+    def _loads(self, data: bytes) -> bool:
+        """Whether stored bytes load as a model (cached: a store file never changes)."""
+        import hashlib
+
+        import models
+
+        digest = hashlib.sha256(data).hexdigest()
+        if digest not in self._valid:
+            try:
+                models.model_from_bytes(data)
+                self._valid[digest] = True
+            except Exception as exc:
+                log.warning("stored model refused for serving (%d bytes): %s", len(data), exc)
+                self._valid[digest] = False
+        return self._valid[digest]
 
 
 class _MultiReplyWorker:

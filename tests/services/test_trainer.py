@@ -1,0 +1,204 @@
+"""The trainer and the model lifecycle as real processes: train, store, publish, hot-swap."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from clients import InvalidRequest, ServiceUnavailable, TrainingCanceled, TrainingFailed
+from tests.services.trainer_helpers import (NORTH, POSE_GOAL, STARTUP_TIMEOUT, client_for, geodesic_bytes,
+                                            lasa_demos, wait_log, wait_served)
+
+QUICK = dict(epochs=15, samples_per_demo=12, n_starts=8, min_success_rate=0.5)  # seconds, not minutes
+LONG = dict(epochs=100_000, samples_per_demo=12)  # a job that runs until it is stopped
+VELOCITY_ATOL = 1e-9  # rad/s: the served velocity is the stored model's, bit for bit up to float noise
+
+
+@pytest.fixture
+def stack(processes, zenoh_env, tmp_path):
+    """Skill server and trainer sharing one model store; a client; the paths."""
+    zenoh_env["RSDS_JOBS"] = str(tmp_path / "jobs")
+    server = processes.start("serve", "skill-server", name="skill-server")
+    trainer = processes.start("serve", "trainer", name="trainer")
+    client = client_for(zenoh_env)
+    client.wait_for("skill_server", "trainer", timeout=STARTUP_TIMEOUT)
+    yield client, server, trainer, tmp_path
+    client.close()
+
+
+def test_a_job_ends_with_a_new_version_served_and_its_velocities(stack):
+    client, server, _, tmp = stack
+    store = tmp / "models" / "angle"
+    # version 1: the plain geodesic field on S^2, published as if by another trainer
+    client.session.put(client.keys.model("angle"), geodesic_bytes("angle", 1, manifold="S2"))
+    wait_served(client, "angle", 1)
+    x = np.array([[np.sin(0.5), 0.0, np.cos(0.5)], [0.0, np.sin(0.7), np.cos(0.7)]])
+    before, v_before = client.velocity("angle", x, with_version=True)
+
+    job = client.train("angle", lasa_demos(), manifold="S2", **QUICK)
+    events = list(job)
+    version = job.result(timeout=5.0)
+    statuses = [e.status for e in events]
+    assert statuses[0] == "queued" and statuses[-1] == "succeeded" and "running" in statuses, statuses
+    epochs = [e.epoch for e in events if e.status == "running"]
+    assert epochs == sorted(epochs) and max(epochs) == QUICK["epochs"]
+    assert all(e.loss is not None and np.isfinite(e.loss) for e in events if e.epoch > 0)
+    assert any(e.eta_s is not None for e in events)
+    # the store holds no version 1 (that came from Zenoh), so the trainer's first is 1... or
+    # the published one if a store had it: the trainer numbers by its own store
+    assert version == 1 and events[-1].model_version == version
+    assert sorted(p.name for p in store.iterdir()) == ["1.rsds"]
+
+    wait_served(client, "angle", version)  # the trained v1 is not newer than the published v1:
+    # a second, newer version from the trainer settles it (numbered max+1 in the store)
+    job2 = client.train("angle", lasa_demos(), manifold="S2", seed=1, **QUICK)
+    v2 = job2.result(timeout=120.0)
+    assert v2 == 2
+    wait_served(client, "angle", v2)
+    after, v_after = client.velocity("angle", x, with_version=True)
+    assert (v_before, v_after) == (1, 2)
+    assert not np.allclose(after, before), "the served velocities did not change"
+    import models  # the served velocities are the stored model's
+
+    stored = models.load_model(store / "2.rsds")
+    np.testing.assert_allclose(after, stored.velocity(x).detach().numpy(), atol=VELOCITY_ATOL)
+    info = client.info("angle")
+    assert info.model_version == 2 and info.metadata["job"] == job2.id and info.metadata["success_rate"] >= 0.5
+
+
+def test_queue_full_is_busy_and_cancel_stops_queued_and_running_jobs(processes, zenoh_env, tmp_path):
+    zenoh_env["RSDS_JOBS"] = str(tmp_path / "jobs")
+    processes.start("serve", "trainer", "--queue", "1", name="trainer")
+    demos = lasa_demos()
+    with client_for(zenoh_env) as client:
+        client.wait_for("trainer", timeout=STARTUP_TIMEOUT)
+        running = client.train("a", demos, manifold="S2", **LONG)
+        deadline = time.monotonic() + 60
+        while running.progress(refresh=True).status != "running":
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        queued = client.train("b", demos, manifold="S2", **LONG)
+        with pytest.raises(ServiceUnavailable, match="busy.*queue is full"):
+            client.train("c", demos, manifold="S2", **LONG)
+        assert queued.cancel().status == "canceled"
+        with pytest.raises(TrainingCanceled, match="before it started"):
+            queued.result(timeout=5)
+        # a running worker is killed
+        while running.progress().epoch == 0:
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        pid = int((tmp_path / "jobs" / running.id / "worker.pid").read_text())
+        assert running.cancel().status == "canceled"
+        with pytest.raises(TrainingCanceled):
+            running.result(timeout=10)
+        assert not _alive(pid)
+        assert not (tmp_path / "models" / "a").exists()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return "State:\tZ" not in f.read()  # a zombie has exited
+    except FileNotFoundError:
+        return False
+
+
+def test_a_trainer_killed_mid_job_leaves_no_model_and_the_job_fails(processes, zenoh_env, tmp_path):
+    zenoh_env["RSDS_JOBS"] = str(tmp_path / "jobs")
+    trainer = processes.start("serve", "trainer", name="trainer")
+    with client_for(zenoh_env) as client:
+        client.wait_for("trainer", timeout=STARTUP_TIMEOUT)
+        job = client.train("doomed", lasa_demos(), manifold="S2", **LONG)
+        deadline = time.monotonic() + 60
+        while job.progress().epoch == 0:
+            assert time.monotonic() < deadline, job.progress()
+            time.sleep(0.2)
+        pid = int((tmp_path / "jobs" / job.id / "worker.pid").read_text())
+        os.kill(trainer.pid, signal.SIGKILL)  # the trainer only, not its process group
+        t0 = time.monotonic()
+        with pytest.raises(TrainingFailed, match="trainer .* is gone"):
+            job.result(timeout=20)
+        assert time.monotonic() - t0 < 10
+        deadline = time.monotonic() + 5
+        while _alive(pid):  # the worker notices its trainer's death and exits
+            assert time.monotonic() < deadline, "the orphaned worker still runs"
+            time.sleep(0.1)
+        store = tmp_path / "models" / "doomed"
+        assert not store.exists() or not any(store.iterdir())
+        # a restarted trainer reports the job failed
+        processes.start("serve", "trainer", name="trainer-2")
+        client.wait_for("trainer", timeout=STARTUP_TIMEOUT)
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                p = client.job(job.id)
+                break
+            except ServiceUnavailable:
+                assert time.monotonic() < deadline
+                time.sleep(0.2)
+        assert p.status == "failed" and "stopped while the job was running" in p.message
+
+
+def test_the_skill_server_fetches_stored_models_from_a_trainer_that_appears_later(processes, zenoh_env, tmp_path):
+    """Store on the trainer's side only; the skill server starts first, with an empty store."""
+    trainer_store = tmp_path / "trainer-models"
+    (trainer_store / "arc").mkdir(parents=True)
+    (trainer_store / "arc" / "1.rsds").write_bytes(geodesic_bytes("arc", 1, manifold="S2"))
+    (trainer_store / "arc" / "2.rsds").write_bytes(geodesic_bytes("arc", 2, manifold="S2", speed=2.0))
+    (trainer_store / "arc" / "3.rsds").write_bytes(b"\x85corrupt newest version")
+    zenoh_env["RSDS_JOBS"] = str(tmp_path / "jobs")
+    processes.start("serve", "skill-server", name="skill-server")
+    with client_for(zenoh_env) as client:
+        client.wait_for("skill_server", timeout=STARTUP_TIMEOUT)
+        assert "arc" not in [s.name for s in client.skills()]
+        processes.start("serve", "trainer", "--store", str(trainer_store), name="trainer")
+        client.wait_for("trainer", timeout=STARTUP_TIMEOUT)
+        assert wait_served(client, "arc", 2) == 2  # the newest valid one
+        x = np.array([np.sin(1.0), 0.0, np.cos(1.0)])
+        assert np.linalg.norm(client.velocity("arc", x)) == pytest.approx(2.0, rel=1e-6)
+
+
+BAD_SUBMISSIONS = [
+    ("empty", lambda d: [], {}, "no demonstrations"),
+    ("NaN", lambda d: [(np.where(np.arange(3) == 0, np.nan, d[0][0]), d[0][1])] + d[1:], {}, "NaN or Inf"),
+    ("wrong dimension", lambda d: [(x[:, :2], v[:, :2]) for x, v in d], {}, "wrong dimension"),
+    ("off the manifold", lambda d: [(1.5 * x, v) for x, v in d], {}, "off the manifold"),
+    ("a single sample", lambda d: [(x[-1:], v[-1:]) for x, v in d], {}, "single sample"),
+    ("inconsistent goals", lambda d: d[:-1] + [(d[-1][0][::-1].copy(), d[-1][1])], {}, "inconsistent goals"),
+    ("unknown setting", lambda d: d, {"learning_rate": 0.1}, "unknown setting(s) learning_rate"),
+    ("setting out of range", lambda d: d, {"epochs": -3}, "setting epochs must be an integer"),
+]
+
+
+@pytest.fixture(scope="module")
+def trainer_only(module_stack):
+    env, procs = module_stack
+    env["RSDS_JOBS"] = env["RSDS_MODELS"] + "-jobs"
+    procs.start("serve", "trainer", name="trainer")
+    client = client_for(env)
+    client.wait_for("trainer", timeout=STARTUP_TIMEOUT)
+    yield client
+    client.close()
+
+
+@pytest.mark.parametrize("case, change, settings, words", BAD_SUBMISSIONS, ids=[c[0] for c in BAD_SUBMISSIONS])
+def test_bad_demonstrations_are_refused_at_submission(trainer_only, case, change, settings, words):
+    demos = lasa_demos(subsample=100)
+    with pytest.raises(InvalidRequest) as err:
+        trainer_only.train("refused", change(demos), manifold="S2", **settings)
+    assert "[invalid_argument]" in str(err.value) and words in str(err.value), f"{case}: {err.value}"
+
+
+def test_bad_skill_name_and_manifold_are_refused(trainer_only):
+    demos = lasa_demos(subsample=100)
+    with pytest.raises(InvalidRequest, match="invalid skill name"):
+        trainer_only.train("no/slash", demos, manifold="S2")
+    with pytest.raises(InvalidRequest, match="manifold"):
+        trainer_only.train("ok", demos, manifold={"type": "torus", "dim": 2})
+    with pytest.raises(InvalidRequest, match="wrong dimension"):  # demos on S^2 said to be R3xS3
+        trainer_only.train("ok", demos, manifold="R3xS3")
