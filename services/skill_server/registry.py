@@ -57,11 +57,13 @@ class HostedSkill:
     source: str
     attractor: np.ndarray = field(repr=False)
     ambient_dim: int = 0
+    unit_slices: tuple[slice, ...] | None = field(default=None, repr=False)
 
     @classmethod
     def of(cls, name: str, model, version: int, source: str) -> "HostedSkill":
         attractor = model.attractor.detach().cpu().numpy().astype(np.float64)
-        return cls(name, model, int(version), source, attractor, int(model.manifold.ambient_dim))
+        return cls(name, model, int(version), source, attractor, int(model.manifold.ambient_dim),
+                   _unit_slices(model.manifold.spec()))
 
     def check_states(self, x: np.ndarray) -> np.ndarray:
         """Validate a batch of states at the boundary; return it as (N, n) float64."""
@@ -84,18 +86,30 @@ class HostedSkill:
         if not np.isfinite(x).all():
             bad = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
             raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"state {bad} contains NaN or Inf")
-        xt = torch.from_numpy(np.array(x, dtype=np.float64))
+        x = np.array(x, dtype=np.float64)
         manifold = self.model.manifold
-        if manifold.check_point(xt, atol=ON_MANIFOLD_ATOL):
+        if self.unit_slices is not None:  # the common case, in numpy: a few microseconds
+            norms = [np.sqrt(np.einsum("ij,ij->i", x[:, sl], x[:, sl])) for sl in self.unit_slices]
+            bad = np.zeros(n_states, dtype=bool)
+            for n in norms:
+                bad |= np.abs(n - 1.0) > ON_MANIFOLD_ATOL
+            if not bad.any():
+                for sl, n in zip(self.unit_slices, norms):
+                    x[:, sl] /= n[:, None]
+                return x
+            row = int(np.flatnonzero(bad)[0])
+        else:
+            xt = torch.from_numpy(x)
+            if not manifold.check_point(xt, atol=ON_MANIFOLD_ATOL):
+                return manifold.projx(xt).numpy()
             # the slow path, only to name the first bad row
             row = next(i for i in range(n_states) if manifold.check_point(xt[i:i + 1], atol=ON_MANIFOLD_ATOL))
-            reason = manifold.check_point(xt[row:row + 1], atol=ON_MANIFOLD_ATOL)
-            raise ProtocolError(
-                ErrorCode.INVALID_ARGUMENT,
-                f"state {row} is off {manifold}: {reason} (sphere factors, e.g. a quaternion (x, y, z, w), "
-                "must have unit norm)",
-            )
-        return self.model.manifold.projx(xt).numpy()
+        reason = manifold.check_point(torch.from_numpy(x[row:row + 1]), atol=ON_MANIFOLD_ATOL)
+        raise ProtocolError(
+            ErrorCode.INVALID_ARGUMENT,
+            f"state {row} is off {manifold}: {reason} (sphere factors, e.g. a quaternion (x, y, z, w), "
+            "must have unit norm)",
+        )
 
     def velocity(self, x: np.ndarray) -> np.ndarray:
         """Velocities (N, n) at validated states (N, n)."""
@@ -116,6 +130,22 @@ class HostedSkill:
             "source": self.source,
             "metadata": meta,
         }
+
+
+def _unit_slices(spec: dict) -> tuple[slice, ...] | None:
+    """Coordinate slices that must have unit norm, for manifolds made of R^n and S^d factors;
+    None for anything else (then the manifold's own check runs)."""
+    factors = spec["factors"] if spec.get("type") == "product" else [spec]
+    slices, start = [], 0
+    for f in factors:
+        if f.get("type") == "euclidean":
+            start += int(f["dim"])
+        elif f.get("type") == "sphere":
+            slices.append(slice(start, start + int(f["dim"]) + 1))
+            start += int(f["dim"]) + 1
+        else:
+            return None
+    return tuple(slices)
 
 
 _VERSION_FILE = re.compile(r"^(\d+)\.rsds$")

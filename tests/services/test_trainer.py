@@ -19,56 +19,41 @@ LONG = dict(epochs=100_000, samples_per_demo=12)  # a job that runs until it is 
 VELOCITY_ATOL = 1e-9  # rad/s: the served velocity is the stored model's, bit for bit up to float noise
 
 
-@pytest.fixture
-def stack(processes, zenoh_env, tmp_path):
-    """Skill server and trainer sharing one model store; a client; the paths."""
+def test_a_job_ends_with_a_new_version_served_and_its_velocities(processes, zenoh_env, tmp_path):
+    store = tmp_path / "models" / "angle"
+    store.mkdir(parents=True)  # version 1 in the store: the plain geodesic field on S^2
+    (store / "1.rsds").write_bytes(geodesic_bytes("angle", 1, manifold="S2"))
     zenoh_env["RSDS_JOBS"] = str(tmp_path / "jobs")
-    server = processes.start("serve", "skill-server", name="skill-server")
-    trainer = processes.start("serve", "trainer", name="trainer")
-    client = client_for(zenoh_env)
-    client.wait_for("skill_server", "trainer", timeout=STARTUP_TIMEOUT)
-    yield client, server, trainer, tmp_path
-    client.close()
+    processes.start("serve", "skill-server", name="skill-server")
+    processes.start("serve", "trainer", name="trainer")
+    with client_for(zenoh_env) as client:
+        client.wait_for("skill_server", "trainer", timeout=STARTUP_TIMEOUT)
+        x = np.array([[np.sin(0.5), 0.0, np.cos(0.5)], [0.0, np.sin(0.7), np.cos(0.7)]])
+        before, v_before = client.velocity("angle", x, with_version=True)
 
+        job = client.train("angle", lasa_demos(), manifold="S2", **QUICK)
+        events = list(job)
+        version = job.result(timeout=5.0)
+        statuses = [e.status for e in events]
+        assert statuses[0] == "queued" and statuses[-1] == "succeeded" and "running" in statuses, statuses
+        epochs = [e.epoch for e in events if e.status == "running"]
+        assert epochs == sorted(epochs) and max(epochs) == QUICK["epochs"]
+        assert all(np.isfinite(e.loss) for e in events if e.epoch > 0)
+        assert any(e.eta_s is not None and e.eta_s >= 0 for e in events if e.status == "running")
+        assert version == 2 and events[-1].model_version == 2
+        assert sorted(p.name for p in store.iterdir()) == ["1.rsds", "2.rsds"]
 
-def test_a_job_ends_with_a_new_version_served_and_its_velocities(stack):
-    client, server, _, tmp = stack
-    store = tmp / "models" / "angle"
-    # version 1: the plain geodesic field on S^2, published as if by another trainer
-    client.session.put(client.keys.model("angle"), geodesic_bytes("angle", 1, manifold="S2"))
-    wait_served(client, "angle", 1)
-    x = np.array([[np.sin(0.5), 0.0, np.cos(0.5)], [0.0, np.sin(0.7), np.cos(0.7)]])
-    before, v_before = client.velocity("angle", x, with_version=True)
+        wait_served(client, "angle", version)
+        after, v_after = client.velocity("angle", x, with_version=True)
+        assert (v_before, v_after) == (1, 2)
+        assert not np.allclose(after, before), "the served velocities did not change"
+        import models  # the served velocities are the stored model's
 
-    job = client.train("angle", lasa_demos(), manifold="S2", **QUICK)
-    events = list(job)
-    version = job.result(timeout=5.0)
-    statuses = [e.status for e in events]
-    assert statuses[0] == "queued" and statuses[-1] == "succeeded" and "running" in statuses, statuses
-    epochs = [e.epoch for e in events if e.status == "running"]
-    assert epochs == sorted(epochs) and max(epochs) == QUICK["epochs"]
-    assert all(e.loss is not None and np.isfinite(e.loss) for e in events if e.epoch > 0)
-    assert any(e.eta_s is not None for e in events)
-    # the store holds no version 1 (that came from Zenoh), so the trainer's first is 1... or
-    # the published one if a store had it: the trainer numbers by its own store
-    assert version == 1 and events[-1].model_version == version
-    assert sorted(p.name for p in store.iterdir()) == ["1.rsds"]
-
-    wait_served(client, "angle", version)  # the trained v1 is not newer than the published v1:
-    # a second, newer version from the trainer settles it (numbered max+1 in the store)
-    job2 = client.train("angle", lasa_demos(), manifold="S2", seed=1, **QUICK)
-    v2 = job2.result(timeout=120.0)
-    assert v2 == 2
-    wait_served(client, "angle", v2)
-    after, v_after = client.velocity("angle", x, with_version=True)
-    assert (v_before, v_after) == (1, 2)
-    assert not np.allclose(after, before), "the served velocities did not change"
-    import models  # the served velocities are the stored model's
-
-    stored = models.load_model(store / "2.rsds")
-    np.testing.assert_allclose(after, stored.velocity(x).detach().numpy(), atol=VELOCITY_ATOL)
-    info = client.info("angle")
-    assert info.model_version == 2 and info.metadata["job"] == job2.id and info.metadata["success_rate"] >= 0.5
+        stored = models.load_model(store / "2.rsds")
+        np.testing.assert_allclose(after, stored.velocity(x).detach().numpy(), atol=VELOCITY_ATOL)
+        info = client.info("angle")
+        assert info.model_version == 2 and info.metadata["job"] == job.id
+        assert info.metadata["success_rate"] >= QUICK["min_success_rate"]
 
 
 def test_queue_full_is_busy_and_cancel_stops_queued_and_running_jobs(processes, zenoh_env, tmp_path):
