@@ -14,12 +14,26 @@ of twice the goal radius (inside it the speed drops smoothly to 0).
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
 
 
-def rollout(model, x0, dt: float, steps: int) -> torch.Tensor:
+@contextlib.contextmanager
+def torch_threads(n: int | None):
+    """Temporarily use n intra-op threads.  The models are small: one thread is faster than
+    several on a loaded machine (measured 0.19 s against 1.7 s per 1000 velocities)."""
+    old = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+def rollout(model, x0, dt: float, steps: int, num_threads: int | None = 1) -> torch.Tensor:
     """Exp-map Euler rollouts: x0 (N, n) -> (steps + 1, N, n).
 
     The Exp is that of ``model.rollout_manifold`` (plain addition for the unprojected
@@ -27,7 +41,7 @@ def rollout(model, x0, dt: float, steps: int) -> torch.Tensor:
     m = model.rollout_manifold
     x = torch.as_tensor(x0).to(model.dtype)
     out = [x]
-    with torch.no_grad():
+    with torch.no_grad(), torch_threads(num_threads):
         for _ in range(steps):
             x = m.projx(m.expmap(x, dt * model.velocity(x)))
             out.append(x)
@@ -43,7 +57,7 @@ def default_schedule(model, horizon_lengths: float = 4.0, steps: int = 400):
 
 def success_rate(model, n_starts: int = 1000, seed: int = 0, dt: float | None = None,
                  steps: int | None = None, tol: float | None = None, radius: float = 1.0,
-                 return_final: bool = False):
+                 return_final: bool = False, num_threads: int | None = 1):
     """Fraction of uniform starts within ``tol`` of the attractor after ``steps`` Euler steps.
 
     With return_final=True returns (rate, starts (N, n), final distances (N,))."""
@@ -56,7 +70,7 @@ def success_rate(model, n_starts: int = 1000, seed: int = 0, dt: float | None = 
                                        center=model.attractor, radius=radius)
     m = model.rollout_manifold
     x = x0
-    with torch.no_grad():
+    with torch.no_grad(), torch_threads(num_threads):
         for _ in range(steps):
             x = m.projx(m.expmap(x, dt * model.velocity(x)))
         on = model.manifold.projx(x)

@@ -144,7 +144,7 @@ def model_from_bytes(data: bytes):
                              "(refused: .rsds files are msgpack and are never unpickled)")
     try:
         doc = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True,
-                              ext_hook=_refuse_ext, max_buffer_size=MAX_FILE_BYTES)
+                              ext_hook=_refuse_ext)
     except ModelFileError:
         raise
     except Exception as exc:  # msgpack raises several types for truncated / corrupt input

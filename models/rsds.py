@@ -99,6 +99,8 @@ class _DiffeoField(nn.Module):
                                 dtype=dtype, generator=gen) if hp["flow"] else None
         self.magnitude = RBFMagnitude(magnitude_manifold, hp["n_centers"], speed=hp["speed"],
                                       kappa_max=hp["kappa_max"], dtype=dtype)
+        with torch.no_grad():  # valid (on-manifold) centres before k-means places them
+            self.magnitude.centers.copy_(self.attractor.expand_as(self.magnitude.centers))
 
     # --- helpers --------------------------------------------------------------------------
     @property

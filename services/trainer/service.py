@@ -319,7 +319,9 @@ class Trainer:
             job = Job(folder.name, str(spec.get("skill", "")), folder, spec.get("settings", {}),
                       epoch=int(status.get("epoch") or 0), epochs=int(status.get("epochs") or 0))
             self._jobs[job.id] = job
-            self._finish(job, J.FAILED, f"the trainer stopped while the job was {status.get('status', 'queued')}")
+            (folder / J.PID_FILE).unlink(missing_ok=True)
+            with self._cond:
+                self._finish(job, J.FAILED, f"the trainer stopped while the job was {status.get('status', 'queued')}")
 
     def _shutdown(self) -> None:
         with self._cond:

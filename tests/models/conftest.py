@@ -1,0 +1,34 @@
+"""Shared fixtures: one thread (small models; the machine is shared) and one trained model."""
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from lasa_helper import lasa_on_sphere  # noqa: E402
+
+torch.set_num_threads(1)
+
+# A short run on subsampled data: stability must not depend on training quality.
+TRAIN_SHAPE = "GShape"
+TRAIN_EPOCHS = 300
+TRAIN_SAMPLES_PER_DEMO = 30
+
+
+@pytest.fixture(scope="session")
+def gshape_demos():
+    return lasa_on_sphere(TRAIN_SHAPE)
+
+
+@pytest.fixture(scope="session")
+def trained_gshape(gshape_demos):
+    """RSDS trained on 6 of GShape's 7 demos on S^2 (the 7th held out)."""
+    from models import train
+    from models.manifolds import Sphere
+
+    return train(gshape_demos[:6], Sphere(2), epochs=TRAIN_EPOCHS, lr_decay_epoch=200,
+                 samples_per_demo=TRAIN_SAMPLES_PER_DEMO, validation=gshape_demos[6:],
+                 progress=False, seed=0)

@@ -1,0 +1,178 @@
+"""psi, its inverses, and the exact pullback of the discrete map (float64, several seeds)."""
+
+import pytest
+import torch
+from torch.func import jvp
+
+from models import RSDS, EuclideanFlow
+from models import flow as F
+from models.manifolds import Euclidean, Product, Sphere
+
+MANIFOLDS = {
+    "S2": (Sphere(2), [0.0, 0.0, 1.0]),
+    "R3": (Euclidean(3), [0.1, -0.2, 0.3]),
+    "R3xS3": (Product(Euclidean(3), Sphere(3)), [0.4, 0.0, 0.2, 0.0, 0.0, 0.0, 1.0]),
+}
+SEEDS = [0, 1, 2]
+INVERSE_ATOL = 1e-6
+PULLBACK_RTOL = 1e-5  # against central differences with step 1e-6
+
+
+def _model(name, seed, **hyper):
+    m, a = MANIFOLDS[name]
+    return RSDS(m, torch.tensor(a, dtype=torch.float64), hyper, seed=seed)
+
+
+def _starts(model, n, seed):
+    g = torch.Generator().manual_seed(seed)
+    return model.manifold.random_uniform(n, generator=g, center=model.attractor, radius=1.0)
+
+
+def fd_jacobian_tangent(model, x, eps=1e-6):
+    """Matrix (N, d, d) of D psi in tangent bases, by central differences of the discrete psi
+    along on-manifold curves Exp_x(+-eps e_a), read back through Log_y."""
+    m = model.manifold
+    ex = m.tangent_basis(x)
+    with torch.no_grad():
+        y = model(x)
+        fy = m.tangent_basis(y)
+        cols = []
+        for a in range(m.dim):
+            e = ex[:, a]
+            dp = m.logmap(y, model(m.expmap(x, eps * e)))
+            dm = m.logmap(y, model(m.expmap(x, -eps * e)))
+            cols.append(((dp - dm) / (2 * eps)))
+    jac = torch.stack(cols, -1)  # (N, n, d): ambient images of e_a
+    return ex, fy, fy @ jac
+
+
+def assert_pullback_matches_fd(model, x):
+    ex, fy, mat = fd_jacobian_tangent(model, x)
+    with torch.no_grad():
+        pb = model.pullback(x)  # (N, n, n) maps T_y -> T_x
+    # in bases: E_x^T-coordinates of pb applied to f_b must equal inv(mat)
+    got = ex @ pb @ fy.transpose(-1, -2)
+    want = torch.linalg.inv(mat)
+    err = ((got - want).norm(dim=(-1, -2)) / want.norm(dim=(-1, -2))).max().item()
+    assert err < PULLBACK_RTOL, f"relative pullback error {err:.3g}"
+    return torch.linalg.cond(mat).max().item()
+
+
+@pytest.mark.parametrize("name", list(MANIFOLDS))
+@pytest.mark.parametrize("seed", SEEDS)
+def test_exact_inverse(name, seed):
+    model = _model(name, seed)
+    x = _starts(model, 64, seed)
+    with torch.no_grad():
+        y = model(x)
+        assert (model.inverse(y) - x).abs().max() < INVERSE_ATOL
+        assert (model(model.inverse(x)) - x).abs().max() < INVERSE_ATOL
+
+
+def test_exact_inverse_rk4():
+    model = _model("S2", 0, solver="rk4")
+    x = _starts(model, 32, 0)
+    with torch.no_grad():
+        assert (model.inverse(model(x)) - x).abs().max() < INVERSE_ATOL
+
+
+@pytest.mark.parametrize("name", list(MANIFOLDS))
+def test_reversed_time_inverse_is_first_order(name):
+    """The paper's reversed-time inverse has a global error O(h): it halves with h, and at the
+    default h = 1/32 it is below 2 * h * sup|f| (f = the flow's vector field)."""
+    errs = []
+    for steps in (8, 16):
+        model = _model(name, 0, steps_per_chart=steps)
+        x = _starts(model, 64, 0)
+        with torch.no_grad():
+            errs.append((model.inverse(model(x), exact=False) - x).norm(dim=-1).max().item())
+    assert 1.6 < errs[0] / errs[1] < 2.4, errs
+    model = _model(name, 0)
+    x = _starts(model, 64, 0)
+    with torch.no_grad():
+        eta = model.eta.function()
+        fmax = model.manifold.proju(x, eta(x, 0.0, None)[0]).norm(dim=-1).max().item()
+    assert errs[0] < 2 * (1 / 32) * max(fmax, 1.0)
+
+
+@pytest.mark.parametrize("name", list(MANIFOLDS))
+@pytest.mark.parametrize("seed", SEEDS)
+def test_pullback_is_inverse_of_fd_jacobian_untrained(name, seed):
+    model = _model(name, seed)
+    assert_pullback_matches_fd(model, _starts(model, 32, seed))
+
+
+def test_pullback_is_inverse_of_fd_jacobian_trained(trained_gshape, gshape_demos):
+    """On a trained model (badly conditioned Jacobian) the pullback is still the exact inverse
+    differential of the discrete psi: at the demonstrations and at uniform starts."""
+    model = trained_gshape
+    x = torch.cat([gshape_demos[0][0][::50], _starts(model, 64, 3)])
+    cond = assert_pullback_matches_fd(model, x)
+    assert cond > 2.0  # the check is on a non-trivial map
+
+
+def test_pullback_equals_constrained_pullback_on_s2(trained_gshape):
+    for model in (_model("S2", 1), trained_gshape):
+        x = _starts(model, 64, 1)
+        with torch.no_grad():
+            general = model.pullback(x)
+            constrained = model.constrained_pullback(x)
+            y = model(x)
+            v = model.manifold.proju(y, torch.randn(y.shape, dtype=y.dtype,
+                                                    generator=torch.Generator().manual_seed(0)))
+        a = (general @ v.unsqueeze(-1)).squeeze(-1)
+        b = (constrained @ v.unsqueeze(-1)).squeeze(-1)
+        assert torch.allclose(a, b, atol=1e-8 * (1 + a.abs().max()))
+
+
+@pytest.mark.parametrize("name", list(MANIFOLDS))
+def test_frames_equal_autograd_jvp(name):
+    """The hand-propagated differential of psi equals forward-mode autodiff of the same map."""
+    model = _model(name, 0)
+    x = _starts(model, 8, 0)
+    m, eta = model.manifold, model.eta.function()
+    kw = dict(n_charts=4, steps_per_chart=8, solver="euler")
+    ex = m.tangent_basis(x)
+    with torch.no_grad():
+        _, frames = F.integrate(m, eta, x, ex, **kw)
+        for a in range(m.dim):
+            ref = jvp(lambda z: F.integrate(m, eta, z, None, **kw)[0], (x,), (ex[:, a],))[1]
+            assert torch.allclose(frames[:, a], ref, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ["S2", "R3xS3"])
+def test_gradcheck_through_one_chart(name):
+    """Reverse-mode gradients through one chart (values and frames) against finite differences,
+    with respect to the start point and a weight matrix."""
+    model = _model(name, 0, steps_per_chart=3)
+    m = model.manifold
+    x = _starts(model, 3, 0).requires_grad_(True)
+    w0 = model.eta.weights[1].detach().clone().requires_grad_(True)
+    bs = [b.detach() for b in model.eta.biases]
+    ws = [w.detach() for w in model.eta.weights]
+
+    def chart(x, w1):
+        weights = [ws[0], w1] + ws[2:]
+        eta = lambda z, t, dz: F.mlp_jvp(weights, bs, z, t, dz)
+        z, dz = F.integrate(m, eta, x, m.tangent_basis(x.detach()), n_charts=1,
+                            steps_per_chart=3)
+        return z, dz
+
+    assert torch.autograd.gradcheck(chart, (x, w0), eps=1e-6, atol=1e-5)
+
+
+def test_steps_invertible_check():
+    for name in MANIFOLDS:
+        model = _model(name, 0)
+        lip = model.max_step_lipschitz(_starts(model, 64, 0))
+        assert (lip < 1).all() and (lip > 0).all()
+
+
+def test_euclidean_flow_pullback_is_jacobian_inverse():
+    m, a = MANIFOLDS["S2"]
+    model = EuclideanFlow(m, torch.tensor(a, dtype=torch.float64))
+    x = _starts(model, 16, 0)
+    with torch.no_grad():
+        jac = model.jacobian(x)
+        assert torch.allclose(model.pullback(x), torch.linalg.inv(jac), atol=1e-9)
+        assert (model.inverse(model(x)) - x).abs().max() < INVERSE_ATOL
