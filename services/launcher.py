@@ -203,10 +203,11 @@ class Stack:
             self._rpc().supervisor.shutdown()
         except (OSError, xmlrpc.client.Error):
             os.kill(pid, signal.SIGTERM)
+        # supervisord removes its pidfile before it exits: wait for the process itself.
         deadline = time.monotonic() + timeout
-        while self.supervisord_pid() is not None and time.monotonic() < deadline:
-            time.sleep(0.1)
-        if self.supervisord_pid() is not None:
+        while _pid_alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if _pid_alive(pid):
             os.kill(pid, signal.SIGKILL)
         return True
 
@@ -214,6 +215,21 @@ class Stack:
         if service not in load_compose(self.compose) and service != "supervisord":
             raise LauncherError(f"unknown service {service!r}; compose.yaml has {', '.join(load_compose(self.compose))}")
         return self.log_dir / f"{service}.log"
+
+
+def _pid_alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie counts as gone)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 def _escape(value: str) -> str:

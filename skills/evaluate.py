@@ -34,7 +34,7 @@ METHODS = ("rsds", "euclidean_flow", "projected_euclidean_flow")
 TRAINED = {"rsds": "rsds", "euclidean_flow": "euclidean_flow",
            "projected_euclidean_flow": "euclidean_flow"}  # which trained model a method uses
 
-REPRO_DT = 0.01  # s, Exp-Euler step of the reproductions from the demonstrations' starts
+REPRO_DT = 0.02  # s, Exp-Euler step of the reproductions from the demonstrations' starts
 RANDOM_STARTS_PER_DEMO = 3  # figure: black reproductions from random points near each start
 RANDOM_START_RADIUS = 0.05  # rad, geodesic distance of those points from the start
 
@@ -173,7 +173,17 @@ def evaluate_model(model, skill, *, n_starts: int = 1000, seed: int = 0,
     paths: dict = {}
     starts = torch.stack([x[0] for x, _ in skill.demos])
     steps = [_steps(t) for t in skill.times]
-    repros = metrics.reproduce(model, starts, REPRO_DT, steps)
+    n_demo = len(steps)
+    if want_paths:
+        # the figure's black rollouts, from random points near each start, in the same batch
+        gen = torch.Generator().manual_seed(1000 + seed)
+        centre = starts.repeat_interleave(RANDOM_STARTS_PER_DEMO, dim=0)
+        u = m.proju(centre, torch.randn(centre.shape, generator=gen, dtype=centre.dtype))
+        u = RANDOM_START_RADIUS * u / u.norm(dim=-1, keepdim=True)
+        starts = torch.cat([starts, m.expmap(centre, u)])
+        steps = steps + [k for k in steps for _ in range(RANDOM_STARTS_PER_DEMO)]
+    rollouts = metrics.reproduce(model, starts, REPRO_DT, steps)
+    repros = rollouts[:n_demo]
     test_x, test_v = skill.test_demo
     row["dtwd"] = metrics.dtwd(m, test_x, repros[-1])
     row["dtwd_train"] = float(sum(metrics.dtwd(m, x, r) for (x, _), r in
@@ -187,15 +197,8 @@ def evaluate_model(model, skill, *, n_starts: int = 1000, seed: int = 0,
     row["success_rate"] = 100.0 * stab["success_rate"]
     if want_paths:
         paths["repro"] = [r.numpy() for r in repros]
+        paths["random"] = [r.numpy() for r in rollouts[n_demo:]]
         paths["stability"] = stab
-        gen = torch.Generator().manual_seed(1000 + seed)
-        k = RANDOM_STARTS_PER_DEMO
-        centre = starts.repeat_interleave(k, dim=0)
-        u = m.proju(centre, torch.randn(centre.shape, generator=gen, dtype=centre.dtype))
-        u = RANDOM_START_RADIUS * u / u.norm(dim=-1, keepdim=True)
-        rand = metrics.reproduce(model, m.expmap(centre, u), REPRO_DT,
-                                 [s for s in steps for _ in range(k)])
-        paths["random"] = [r.numpy() for r in rand]
     return row, paths
 
 

@@ -37,6 +37,8 @@ log = logging.getLogger("rsds.skill_server")
 SERVICE = "skill_server"
 STORE_SERVICES = ("trainer",)  # services whose appearance means a model store to fetch from
 FETCH_TIMEOUT = 10.0  # s
+# A service's token comes up a moment before its queryables: fetch at once and again after these.
+FETCH_RETRIES = (1.0, 3.0, 10.0)  # s
 _FETCH = "fetch"  # a loader-queue item: ask the model stores
 
 
@@ -97,10 +99,18 @@ class SkillServer:
 
     def _on_store(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
-            try:
-                self._models.put_nowait((_FETCH, str(sample.key_expr)))
-            except queue.Full:
-                log.warning("not fetching models from %s: loader queue full", sample.key_expr)
+            source = str(sample.key_expr)
+            self._request_fetch(source)
+            for delay in FETCH_RETRIES:
+                timer = threading.Timer(delay, self._request_fetch, (source,))
+                timer.daemon = True
+                timer.start()
+
+    def _request_fetch(self, source: str) -> None:
+        try:
+            self._models.put_nowait((_FETCH, source))
+        except queue.Full:
+            log.warning("not fetching models for %s: loader queue full", source)
 
     def _load_models(self) -> None:
         while True:

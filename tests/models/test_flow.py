@@ -150,11 +150,12 @@ def test_gradcheck_through_one_chart(name):
     w0 = model.eta.weights[1].detach().clone().requires_grad_(True)
     bs = [b.detach() for b in model.eta.biases]
     ws = [w.detach() for w in model.eta.weights]
+    frame = m.tangent_basis(x.detach())  # fixed input frame (the basis itself is not smooth)
 
     def chart(x, w1):
         weights = [ws[0], w1] + ws[2:]
         eta = lambda z, t, dz: F.mlp_jvp(weights, bs, z, t, dz)
-        z, dz = F.integrate(m, eta, x, m.tangent_basis(x.detach()), n_charts=1,
+        z, dz = F.integrate(m, eta, x, frame, n_charts=1,
                             steps_per_chart=3)
         return z, dz
 

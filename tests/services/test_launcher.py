@@ -97,7 +97,7 @@ def test_up_detached_serves_restarts_on_crash_and_down_leaves_nothing(zenoh_env,
         down = rsds(zenoh_env, root, "down")
     assert down.returncode == 0 and "stopped" in down.stdout
     for pid in (supervisord, child, new_child):
-        assert not alive(pid), f"process {pid} survived rsds down"
+        assert not alive(pid), f"process {pid} survived rsds down: {open(f'/proc/{pid}/cmdline').read()!r} {open(f'/proc/{pid}/stat').read()!r} of {(supervisord, child, new_child)}"
     assert rsds(zenoh_env, root, "status").returncode == 3
 
 

@@ -1,0 +1,89 @@
+"""A short training run lowers the loss and keeps 100% success: stability does not depend on
+training.  Also the evaluation command end to end, on a tiny budget."""
+
+import csv
+
+import pytest
+import torch
+
+from skills import metrics
+from skills.evaluate import main, parse_args
+from skills.lasa import load_shape
+
+N_STARTS = 300  # uniform starts; the study uses 1000, this keeps the test under half a minute
+
+
+@pytest.fixture(scope="module")
+def short_rsds():
+    from models.training import train
+
+    skill = load_shape("GShape", subsample=25)
+    model = train(skill.train_demos, skill.manifold, method="rsds", epochs=8, lr=1e-2,
+                  lr_decay_epoch=100, seed=0, progress=False, samples_per_demo=None)
+    return skill, model
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_short_training_lowers_loss_and_keeps_full_success(short_rsds):
+    skill, model = short_rsds
+    history = model.metadata["loss_history"]
+    assert len(history) == 8
+    assert history[-1] < history[0], f"loss did not go down: {history}"
+    stab = metrics.stability(model, n_starts=N_STARTS, seed=0, keep_paths=True)
+    assert stab["success_rate"] == 1.0, f"{(~stab['success']).sum()} of {N_STARTS} starts failed"
+    # the rollouts kept for the pictures judge success exactly as models.success_rate does
+    assert metrics.stability(model, n_starts=N_STARTS, seed=0)["success_rate"] == 1.0
+    torch.testing.assert_close(torch.as_tensor(stab["paths"][-1]).norm(dim=-1),
+                               torch.ones(N_STARTS, dtype=torch.float64))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_eval_lasa_end_to_end(tmp_path):
+    out = tmp_path / "eval"
+    code = main(["lasa", "--shapes", "GShape", "--seeds", "1", "--epochs", "3",
+                 "--subsample", "50", "--n-starts", "40", "--methods", "rsds",
+                 "projected_euclidean_flow", "--out", str(out)])
+    assert code == 0
+    with (out / "results.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["shape"], r["method"], r["seed"]) for r in rows] == [
+        ("GShape", "rsds", "0"), ("GShape", "projected_euclidean_flow", "0")]
+    assert float(rows[0]["success_rate"]) == 100.0
+    for r in rows:
+        assert float(r["dtwd"]) >= 0 and float(r["velocity_mse"]) >= 0
+        assert float(r["train_time_s"]) > 0 and r["error"] == ""
+    assert rows[1]["shared_model"] == "True"  # projected view of the EuclideanFlow model
+    table = (out / "results.md").read_text()
+    assert "| GShape | RSDS | 1 | 100.0 (100.0) |" in table
+    for name in ("fig_field_GShape.png", "fig_stability_GShape.png", "fig_metrics.png",
+                 "models/GShape_rsds_s0.rsds", "models/GShape_euclidean_flow_s0.rsds"):
+        assert (out / name).stat().st_size > 0, name
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["lasa", "--shapes", "GSHape", "--out", "x"], "unknown shape(s) GSHape; valid shapes: "),
+    (["lasa", "--seeds", "0", "--out", "x"], "expected a positive integer"),
+    (["lasa", "--epochs", "ten", "--out", "x"], "expected a positive integer"),
+    (["lasa", "--radius", "4", "--out", "x"], "radius must be in (0, pi)"),
+    (["lasa", "--methods", "gmm", "--out", "x"], "invalid choice"),
+    (["lasa"], "--out"),
+    (["kitti", "--out", "x"], "invalid choice"),
+])
+def test_bad_arguments_give_a_clear_error(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        parse_args(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    if "valid shapes" in message:
+        assert "GShape" in err and "Sshape" in err
+
+
+def test_defaults_follow_the_paper():
+    args = parse_args(["lasa", "--out", "x"])
+    assert args.shapes == ["PShape", "GShape", "WShape", "Multi_Models_1", "Sharpc", "Spoon",
+                           "Sshape"]
+    assert (args.epochs, args.lr, args.lr_decay_epoch, args.seeds) == (2000, 1e-3, 1000, 3)
+    assert args.n_starts == 1000
