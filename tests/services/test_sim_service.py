@@ -120,6 +120,39 @@ def test_bad_perturbation_is_refused(stack):
         client.perturb(force=(1.0, 0))
 
 
+def wait_sim_time(run, seconds, timeout=60):
+    deadline = time.monotonic() + timeout
+    while (run.feedback is None or run.feedback.time < seconds) and time.monotonic() < deadline:
+        time.sleep(0.005)
+
+
+def test_feedback_cancel_and_preemption(stack):
+    client, _, _ = stack
+    run = execute(client, GOAL, clock="realtime")
+    wait_sim_time(run, 0.6)
+    first = execute_no_reset(client, Pose((0.5, -0.1, 0.3), DOWN))  # preempts `run`
+    old = run.result(timeout=10)
+    assert old.status == "canceled" and "preempted" in old.reason, old
+    # feedback of the running goal arrives at >= 10 Hz (wall clock, real-time execution)
+    t0 = time.monotonic()
+    wait_sim_time(first, 0.4)
+    n0 = len(first.history)
+    time.sleep(0.5)
+    assert len(first.history) - n0 >= 5, "fewer than 10 feedback messages per second"
+    fb = first.feedback
+    assert fb.status == "executing" and fb.position_error > 0 and fb.model_version == 1
+    first.cancel()
+    result = first.result(timeout=10)
+    assert result.status == "canceled" and result.position_error > POSITION_ATOL
+    with pytest.raises(InvalidRequest, match="has ended"):
+        first.shift_goal(GOAL)
+    assert time.monotonic() - t0 < 30
+
+
+def execute_no_reset(client, goal):
+    return client.execute("geodesic", goal, timeout=20.0, clock="realtime")
+
+
 def test_camera_snapshot(stack):
     client, _, _ = stack
     image = client.camera(64, 48)

@@ -187,3 +187,33 @@ def test_bad_skill_name_and_manifold_are_refused(trainer_only):
         trainer_only.train("ok", demos, manifold={"type": "torus", "dim": 2})
     with pytest.raises(InvalidRequest, match="wrong dimension"):  # demos on S^2 said to be R3xS3
         trainer_only.train("ok", demos, manifold="R3xS3")
+
+
+def test_rsds_train_command_trains_from_a_demo_file(trainer_only, module_stack, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from services.trainer.demofile import save_demos
+    from tests.conftest import REPO
+
+    env, _ = module_stack
+    demos = lasa_demos(subsample=100)
+    path = save_demos(tmp_path / "angle.npz", {"type": "sphere", "dim": 2}, demos)
+    cmd = [sys.executable, "-m", "services.cli", "train", "from_file", "--demos", str(path), "--epochs", "5",
+           "--samples-per-demo", "8", "--set", "n_starts=4", "--set", "min_success_rate=0.5"]
+    done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=150)
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["skill"] == "from_file" and out["model_version"] == 1
+    assert "succeeded" in done.stderr and "epoch" in done.stderr  # the progress bar and the end
+    # lasa:<shape> is accepted (not waited for); a bad setting is refused with exit status 2
+    done = subprocess.run([*cmd[:4], "from_lasa", "--demos", "lasa:Angle", "--no-wait"], env=env, cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
+    job = done.stdout.strip().splitlines()[-1]
+    assert trainer_only.job(job).status in ("queued", "running")
+    trainer_only._request(trainer_only.keys.train_cancel(job), {}, 10.0)  # do not train it for real
+    done = subprocess.run([*cmd[:7], "--set", "epochz=3"], env=env, cwd=REPO, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 2 and "unknown setting(s) epochz" in done.stderr

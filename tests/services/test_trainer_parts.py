@@ -130,3 +130,18 @@ def test_store_versions_are_atomic_and_increasing(tmp_path):
         return f"model {v}".encode()
     v, _ = store.install("a", racing)
     assert v == 4 and store.path("a", 3).read_bytes() == b"other writer"
+
+
+def test_skill_server_loads_the_newest_valid_version_of_each_skill(tmp_path):
+    from services.skill_server.registry import SkillRegistry
+    from tests.services.trainer_helpers import geodesic_bytes
+
+    folder = tmp_path / "models" / "arc"
+    folder.mkdir(parents=True)
+    for version in (1, 2, 10):
+        (folder / f"{version}.rsds").write_bytes(geodesic_bytes("arc", version, manifold="S2", speed=version))
+    (folder / "11.rsds").write_bytes(geodesic_bytes("arc", 11, manifold="S2")[:-40])  # truncated newest
+    (folder / ".incoming-abc.tmp").write_bytes(b"half a file")
+    registry = SkillRegistry()
+    assert registry.load_dir(tmp_path / "models") == 1
+    assert registry.version("arc") == 10  # numeric order (10 > 2), and 11 is refused
