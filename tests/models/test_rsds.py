@@ -102,7 +102,8 @@ def test_lyapunov_decreases_along_rollouts_of_untrained_rsds(name):
         step = LYAP_DT * model.velocity(traj[:-1].reshape(-1, m.ambient_dim)).norm(dim=-1)
     step = step.reshape(v_lyap[:-1].shape)
     d = m.dist(traj, att.expand_as(traj))
-    outside = d[:-1] > step  # not yet within one step of the attractor
+    # not yet within one step of the attractor (nor at float64 resolution around it)
+    outside = d[:-1] > step.clamp_min(1e-8)
     dec = v_lyap[1:] < v_lyap[:-1]
     bad = outside & ~dec
     assert not bad.any(), f"V increased at {int(bad.sum())} (step, start) pairs"
