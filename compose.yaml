@@ -23,7 +23,7 @@ services:
     <<: *service
     command: ["rsds", "serve", "skill-server"]
     environment:
-      RSDS_MODELS: "var/models:skills/shipped"
+      RSDS_MODELS: "var/models"  # the store; skills/shipped is always loaded too
       RSDS_LOG_LEVEL: "INFO"
     healthcheck:
       test: ["CMD", "rsds", "health", "skill_server"]

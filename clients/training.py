@@ -109,7 +109,7 @@ class TrainingJob:
 
     def _update(self, p: Progress) -> None:
         with self._cond:
-            if self._latest.done:  # the first terminal status is final
+            if self._latest.done or p == self._latest:  # the first terminal status is final
                 return
             self._latest = p
             self._cond.notify_all()

@@ -35,6 +35,7 @@ from services.skill_server.registry import SkillRegistry, _name_and_version, bui
 log = logging.getLogger("rsds.skill_server")
 
 SERVICE = "skill_server"
+SHIPPED = Path(__file__).resolve().parents[2] / "skills" / "shipped"  # trained skills in the repo
 STORE_SERVICES = ("trainer",)  # services whose appearance means a model store to fetch from
 FETCH_TIMEOUT = 10.0  # s
 # A service's token comes up a moment before its queryables: fetch at once and again after these.
@@ -176,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--models", action="append", default=None, type=Path,
                         help="model directory to load .rsds files from (repeatable; default: $RSDS_MODELS or var/models)")
     parser.add_argument("--no-builtin", action="store_true", help="do not host the built-in geodesic skill")
+    parser.add_argument("--no-shipped", action="store_true", help="do not host the skills shipped in skills/shipped")
     parser.add_argument("--log-level", default=os.environ.get("RSDS_LOG_LEVEL", "INFO"))
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
@@ -186,7 +188,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_builtin:
         for name, model in builtin_skills().items():
             registry.offer(name, model, model.metadata["version"], "builtin")
-    dirs = args.models or [Path(p) for p in os.environ.get("RSDS_MODELS", "var/models").split(os.pathsep)]
+    dirs = args.models or [Path(p) for p in os.environ.get("RSDS_MODELS", "var/models").split(os.pathsep) if p]
+    if not args.no_shipped:
+        dirs.append(SHIPPED)
     for directory in dirs:
         registry.load_dir(directory)
 

@@ -22,6 +22,7 @@ import collections
 import json
 import logging
 import os
+import shutil
 import subprocess
 import sys
 import threading
@@ -132,15 +133,18 @@ class Trainer:
         settings = check_settings(msg.get("settings"))
         manifold = check_manifold(msg["manifold"])
         demos = check_demos(decode_demos(msg["demos"]), manifold, settings["goal_tolerance"])
+        job_id = time.strftime("%Y%m%d-%H%M%S") + "-" + os.urandom(4).hex()
         with self._cond:
-            if self._stopping:
-                raise ProtocolError(ErrorCode.UNAVAILABLE, "the trainer is shutting down")
-            waiting = len(self._queue)
-            if waiting >= self.queue_size:
-                raise ProtocolError(ErrorCode.BUSY, f"the job queue is full ({waiting} jobs waiting); retry later")
-            job_id = time.strftime("%Y%m%d-%H%M%S") + "-" + os.urandom(4).hex()
-            folder = J.create_job(self.jobs_root, job_id, skill=skill, manifold=manifold.spec(), demos=demos,
-                                  settings=settings, trainer=self.service.instance)
+            self._check_room()
+        # Writing the folder may take a moment (large demonstrations): not under the lock.
+        folder = J.create_job(self.jobs_root, job_id, skill=skill, manifold=manifold.spec(), demos=demos,
+                              settings=settings, trainer=self.service.instance)
+        with self._cond:
+            try:
+                waiting = self._check_room()
+            except ProtocolError:
+                shutil.rmtree(folder, ignore_errors=True)
+                raise
             job = Job(job_id, skill, folder, settings, epochs=settings["epochs"],
                       message=f"queued behind {waiting} job(s)")
             self._jobs[job_id] = job
@@ -151,6 +155,15 @@ class Trainer:
                  json.dumps(settings, sort_keys=True))
         return {"job": job_id, "skill": skill, "status": J.QUEUED, "position": waiting,
                 "trainer": self.service.instance, "settings": settings}
+
+    def _check_room(self) -> int:
+        """The number of jobs waiting, or ProtocolError if no job may be added (caller holds the lock)."""
+        if self._stopping:
+            raise ProtocolError(ErrorCode.UNAVAILABLE, "the trainer is shutting down")
+        waiting = len(self._queue)
+        if waiting >= self.queue_size:
+            raise ProtocolError(ErrorCode.BUSY, f"the job queue is full ({waiting} jobs waiting); retry later")
+        return waiting
 
     def _job(self, query: zenoh.Query) -> Job | None:
         job_id = self.service.keys.name_at(str(query.key_expr), 1)
@@ -234,7 +247,10 @@ class Trainer:
         with self._cond:
             job.proc = None
             if job.cancel_requested:
-                self._finish(job, J.CANCELED, "canceled while training")
+                if self._stopping:  # a shutdown is not the user's cancel
+                    self._finish(job, J.FAILED, "the trainer shut down during the job")
+                else:
+                    self._finish(job, J.CANCELED, "canceled while training")
                 return
             if rc != 0 or error is not None:
                 detail = error or f"the worker exited with status {rc}{_log_tail(job.folder)}"
@@ -268,7 +284,8 @@ class Trainer:
             return
         with self._cond:
             if job.cancel_requested:
-                self._finish(job, J.CANCELED, "canceled while validating")
+                self._finish(job, J.FAILED if self._stopping else J.CANCELED,
+                             "the trainer shut down during the job" if self._stopping else "canceled while validating")
                 return
         import models
 
@@ -340,8 +357,6 @@ class Trainer:
             self._cond.wait_for(lambda: all(j.status in J.TERMINAL for j in running_jobs), KILL_GRACE + 3.0)
             for job in running_jobs:
                 if job.status not in J.TERMINAL:
-                    self._finish(job, J.FAILED, "the trainer shut down during the job")
-                elif job.status == J.CANCELED:  # a shutdown is not the user's cancel
                     self._finish(job, J.FAILED, "the trainer shut down during the job")
 
     # -- the model store ----------------------------------------------------------------

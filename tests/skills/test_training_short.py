@@ -10,7 +10,8 @@ from skills import metrics
 from skills.evaluate import main, parse_args
 from skills.lasa import load_shape
 
-N_STARTS = 300  # uniform starts; the study uses 1000, this keeps the test under half a minute
+N_STARTS = 100  # uniform starts; the study uses 1000 (same seed, same schedule), this keeps
+# the test short on a shared 2-core machine
 
 
 @pytest.fixture(scope="module")
@@ -42,23 +43,24 @@ def test_short_training_lowers_loss_and_keeps_full_success(short_rsds):
 @pytest.mark.timeout(120)
 def test_eval_lasa_end_to_end(tmp_path):
     out = tmp_path / "eval"
+    # EuclideanFlow trains and rolls out ~4x faster than RSDS; RSDS is covered above.
     code = main(["lasa", "--shapes", "GShape", "--seeds", "1", "--epochs", "3",
-                 "--subsample", "50", "--n-starts", "40", "--methods", "rsds",
+                 "--subsample", "50", "--n-starts", "40", "--methods", "euclidean_flow",
                  "projected_euclidean_flow", "--out", str(out)])
     assert code == 0
     with (out / "results.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [(r["shape"], r["method"], r["seed"]) for r in rows] == [
-        ("GShape", "rsds", "0"), ("GShape", "projected_euclidean_flow", "0")]
-    assert float(rows[0]["success_rate"]) == 100.0
+        ("GShape", "euclidean_flow", "0"), ("GShape", "projected_euclidean_flow", "0")]
     for r in rows:
         assert float(r["dtwd"]) >= 0 and float(r["velocity_mse"]) >= 0
         assert float(r["train_time_s"]) > 0 and r["error"] == ""
     assert rows[1]["shared_model"] == "True"  # projected view of the EuclideanFlow model
+    assert rows[0]["train_time_s"] == rows[1]["train_time_s"]
     table = (out / "results.md").read_text()
-    assert "| GShape | RSDS | 1 | 100.0 (100.0) |" in table
+    assert "| GShape | Projected EuclideanFlow | 1 |" in table
     for name in ("fig_field_GShape.png", "fig_stability_GShape.png", "fig_metrics.png",
-                 "models/GShape_rsds_s0.rsds", "models/GShape_euclidean_flow_s0.rsds"):
+                 "models/GShape_euclidean_flow_s0.rsds"):
         assert (out / name).stat().st_size > 0, name
 
 

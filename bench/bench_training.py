@@ -1,0 +1,119 @@
+"""Training wall time per LASA shape on S^2: the paper's settings against fast settings.
+
+    .venv/bin/python bench/bench_training.py [--shapes WShape ...] [--configs paper fast]
+                                             [--methods rsds] [--threads 1] [--n-starts 1000]
+
+For every shape, configuration and method it trains one model (seed 0), times it, and measures
+what the study measures (skills/metrics.py, docs/metrics.md): success rate from 1000 uniform
+starts, DTWD on the held-out demonstration and its mean over the training ones, velocity MSE.
+Each non-paper configuration is compared with the paper's: ``dtwd_ratio`` = its DTWD / the
+paper configuration's DTWD on the same shape and method (target: 100% success and a ratio
+within 1.10).  Prints one JSON document on stdout; progress goes to stderr.
+
+Configurations (epochs, learning rate, x0.1 decay epoch, subsample of the 1000 samples):
+    paper  2000 epochs, lr 1e-3, decay at 1000, every 10th sample (100 per demonstration)
+    fast   see FAST below: the fastest setting found to keep 100% success and DTWD within 10%
+Wall times are of a single process with ``--threads`` torch threads on this machine; the
+machine's load is reported beside them, because a shared machine slows everything down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+CONFIGS = {
+    "paper": {"epochs": 2000, "lr": 1e-3, "lr_decay_epoch": 1000, "subsample": 10},
+    "fast": {"epochs": 300, "lr": 1e-2, "lr_decay_epoch": 200, "subsample": 20},
+}
+
+
+def parse_config(text: str) -> tuple[str, dict]:
+    """'paper', 'fast', or 'name:epochs=300,lr=0.01,lr_decay_epoch=200,subsample=20'."""
+    if text in CONFIGS:
+        return text, dict(CONFIGS[text])
+    name, _, rest = text.partition(":")
+    if not rest:
+        raise argparse.ArgumentTypeError(
+            f"unknown configuration {text!r}; valid: {sorted(CONFIGS)} or NAME:key=value,...")
+    cfg = dict(CONFIGS["paper"])
+    for item in rest.split(","):
+        key, _, value = item.partition("=")
+        if key not in cfg:
+            raise argparse.ArgumentTypeError(f"unknown key {key!r}; valid: {sorted(cfg)}")
+        cfg[key] = float(value) if key == "lr" else int(value)
+    return name, cfg
+
+
+def run_one(shape: str, method: str, cfg: dict, n_starts: int) -> dict:
+    import torch
+
+    from skills.evaluate import _as_projected, _library, evaluate_model
+    from skills.lasa import load_shape
+
+    skill = load_shape(shape, subsample=cfg["subsample"])
+    base = "euclidean_flow" if method == "projected_euclidean_flow" else method
+    start = time.perf_counter()
+    model = _library().train(skill.train_demos, skill.manifold, method=base,
+                             epochs=cfg["epochs"], lr=cfg["lr"],
+                             lr_decay_epoch=cfg["lr_decay_epoch"], seed=0,
+                             dtype=torch.float64, progress=True, samples_per_demo=None,
+                             num_threads=torch.get_num_threads())
+    train_s = time.perf_counter() - start
+    if base != method:
+        model = _as_projected(model)
+    start = time.perf_counter()
+    row, _ = evaluate_model(model, skill, n_starts=n_starts)
+    return {"shape": shape, "method": method, **cfg, "train_time_s": round(train_s, 2),
+            "eval_time_s": round(time.perf_counter() - start, 2),
+            "s_per_epoch": round(train_s / cfg["epochs"], 4),
+            "n_train_samples": model.metadata.get("n_train_samples"),
+            "final_loss": model.metadata["loss_history"][-1],
+            **{k: row[k] for k in ("success_rate", "dtwd", "dtwd_train", "velocity_mse")}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--shapes", nargs="+", default=["WShape"])
+    parser.add_argument("--configs", nargs="+", type=parse_config,
+                        default=[parse_config("paper"), parse_config("fast")])
+    parser.add_argument("--methods", nargs="+", default=["rsds"],
+                        choices=["rsds", "euclidean_flow", "projected_euclidean_flow"])
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--n-starts", type=int, default=1000)
+    args = parser.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    results = []
+    for shape in args.shapes:
+        for name, cfg in args.configs:
+            for method in args.methods:
+                load0 = os.getloadavg()[0]
+                print(f"{shape} {method} {name} {cfg}", file=sys.stderr, flush=True)
+                r = {"config": name, **run_one(shape, method, cfg, args.n_starts),
+                     "load_avg_1min_before": round(load0, 2)}
+                results.append(r)
+                print(json.dumps(r), file=sys.stderr, flush=True)
+    paper = {(r["shape"], r["method"]): r for r in results if r["config"] == "paper"}
+    for r in results:
+        ref = paper.get((r["shape"], r["method"]))
+        if ref is not None and r is not ref:
+            r["dtwd_ratio"] = round(r["dtwd"] / ref["dtwd"], 3)
+            r["meets_target"] = bool(r["success_rate"] >= 100.0 and r["dtwd_ratio"] <= 1.10)
+    out = {"benchmark": "lasa-s2-training", "python": platform.python_version(),
+           "torch": torch.__version__, "cpu_count": os.cpu_count(), "threads": args.threads,
+           "machine": platform.machine(), "results": results}
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""``compile_field(model) -> FastField``: a trained model's velocity without torch at serve time.
+
+The fast path is a snapshot of the model's weights (the spectral-norm-capped effective
+weights, the RBF centres, widths and weights, y* = psi(x*)) handed to one compiled numba
+kernel (``_kernels.velocity_batch``) that runs the training path's maths state by state:
+the same charts, Euler/RK4 steps, exact differential along the tangent frame, d x d pullback
+solve, magnitude, goal factor and projection.  It agrees with ``model.velocity`` to float64
+rounding (tested to 1e-9); it does not follow later changes to the model's weights: compile
+again after training.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..manifolds import Euclidean, Manifold, Product, Sphere
+from ..rsds import RSDS, EuclideanFlow
+from . import _kernels as K
+
+_SOLVERS = {"euler": False, "rk4": True}
+
+
+def _factors(manifold: Manifold) -> list[Manifold]:
+    if isinstance(manifold, Product):
+        return [g for f in manifold.factors() for g in _factors(f)]
+    if type(manifold) in (Euclidean, Sphere):
+        return [manifold]
+    raise ValueError(f"the fast path does not support the manifold {manifold} "
+                     f"({type(manifold).__name__}); supported: Euclidean, Sphere and products "
+                     "of them")
+
+
+def _layout(manifold: Manifold):
+    """(type, first coordinate, coordinates) per factor, and the intrinsic dims."""
+    facs = _factors(manifold)
+    ftype = np.array([K.SPHERE if isinstance(f, Sphere) else K.EUCLID for f in facs], np.int64)
+    fsize = np.array([f.ambient_dim for f in facs], np.int64)
+    fstart = np.concatenate([[0], np.cumsum(fsize)[:-1]]).astype(np.int64)
+    fdim = np.array([f.dim for f in facs], np.int64)
+    return (ftype, fstart, fsize), fdim
+
+
+def _f64(t: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().cpu().to(torch.float64).numpy())
+
+
+def _network(model):
+    """The MLP as (w_in, b_in, w_hid, b_hid, w_out, b_out), weights transposed to
+    (fan_in, fan_out); a dummy one-unit network for models without a flow."""
+    n = model.manifold.ambient_dim
+    if model.eta is None:
+        z = np.zeros
+        return (z((n + 1, 1)), z(1), z((0, 1, 1)), z((0, 1)), z((1, n)), z(n))
+    with torch.no_grad():
+        ws = [_f64(w) for w in model.eta.effective_weights()]
+        bs = [_f64(b) for b in model.eta.biases]
+    width = bs[0].shape[0]
+    w_hid = np.ascontiguousarray(np.stack([w.T for w in ws[1:-1]])) if len(ws) > 2 \
+        else np.zeros((0, width, width))
+    b_hid = np.ascontiguousarray(np.stack(bs[1:-1])) if len(bs) > 2 else np.zeros((0, width))
+    return (np.ascontiguousarray(ws[0].T), bs[0], w_hid, b_hid,
+            np.ascontiguousarray(ws[-1].T), bs[-1])
+
+
+class FastField:
+    """The compiled velocity field of one model: ``velocity(x (N, n)) -> (N, n)``.
+
+    Thread-safe (no shared mutable state; the kernel releases the GIL)."""
+
+    def __init__(self, model):
+        if type(model) not in (RSDS, EuclideanFlow):
+            raise ValueError(f"the fast path supports RSDS and EuclideanFlow models, got "
+                             f"{type(model).__name__}")
+        hp = model.hyper
+        if hp["solver"] not in _SOLVERS:
+            raise ValueError(f"the fast path does not support the solver {hp['solver']!r}; "
+                             f"supported: {sorted(_SOLVERS)}")
+        self.kind = model.kind
+        self.manifold = model.manifold
+        self.ambient_dim = model.manifold.ambient_dim
+        self.source_dtype = model.dtype
+        flay, fdim = _layout(model.flow_manifold)
+        olay, _ = _layout(model.manifold)
+        mag = model.magnitude
+        mlay, _ = _layout(mag.manifold)
+        project = isinstance(model, RSDS) or model.projected
+        with torch.no_grad():
+            attractor = _f64(model.attractor)
+            centers = _f64(mag.centers)
+            sigma = _f64(torch.exp(mag.log_sigma))
+            rbf_w = _f64(mag.weights)
+        self._args_tail = (mlay, isinstance(mag.manifold, Product), centers, sigma, rbf_w,
+                           float(mag.speed), float(mag.kappa_max), float(hp["goal_radius"]),
+                           olay, bool(project))
+        net = _network(model)
+        self._args_head = (flay, fdim, model.eta is not None, net, int(hp["n_charts"]),
+                           int(hp["steps_per_chart"]), _SOLVERS[hp["solver"]])
+        self.attractor = attractor
+        # y* = psi(x*) by this kernel, so that x = x* gives y = y* bit for bit (v = 0 exactly)
+        if model.eta is None:
+            self.latent_attractor = attractor.copy()
+        else:
+            y = np.empty_like(attractor)
+            K.psi(attractor, flay, net, self._args_head[4], self._args_head[5],
+                  self._args_head[6], y)
+            self.latent_attractor = y
+
+    def velocity(self, x: np.ndarray) -> np.ndarray:
+        """Tangent velocities (N, n) at states x (N, n); float64 (float32 in, float32 out)."""
+        x_in = np.asarray(x)
+        if x_in.ndim != 2 or x_in.shape[1] != self.ambient_dim:
+            raise ValueError(f"expected states of shape (N, {self.ambient_dim}) on "
+                             f"{self.manifold}, got {x_in.shape}")
+        xs = np.ascontiguousarray(x_in, dtype=np.float64)
+        out = np.empty_like(xs)
+        bad = K.velocity_batch(xs, out, *self._args_head, self.latent_attractor,
+                               *self._args_tail)
+        if bad >= 0:
+            raise np.linalg.LinAlgError(f"state {bad}: the pullback matrix D psi is singular "
+                                        "(psi is not a diffeomorphism there)")
+        return out.astype(np.float32) if x_in.dtype == np.float32 else out
+
+    __call__ = velocity
+
+    def __repr__(self) -> str:
+        return f"<FastField {self.kind} on {self.manifold}>"
+
+
+def compile_field(model) -> FastField:
+    """The fast velocity path of a model (RSDS, EuclideanFlow, projected or not, RSDS.geodesic).
+
+    Raises ValueError for a model it does not support (another class, manifold or solver), so
+    that the caller can fall back to ``model.velocity``.  The first call in a fresh
+    environment compiles the kernel (cached on disk by numba afterwards)."""
+    return FastField(model)
