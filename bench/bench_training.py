@@ -12,7 +12,8 @@ within 1.10).  Prints one JSON document on stdout; progress goes to stderr.
 
 Configurations (epochs, learning rate, x0.1 decay epoch, subsample of the 1000 samples):
     paper  2000 epochs, lr 1e-3, decay at 1000, every 10th sample (100 per demonstration)
-    fast   see FAST below: the fastest setting found to keep 100% success and DTWD within 10%
+    fast   200 epochs, lr 1e-2, decay at 150, every 20th sample (the study's setting)
+    fast100  the same with 100 epochs, decay at 75
 Wall times are of a single process with ``--threads`` torch threads on this machine; the
 machine's load is reported beside them, because a shared machine slows everything down.
 """
@@ -31,7 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 CONFIGS = {
     "paper": {"epochs": 2000, "lr": 1e-3, "lr_decay_epoch": 1000, "subsample": 10},
-    "fast": {"epochs": 300, "lr": 1e-2, "lr_decay_epoch": 200, "subsample": 20},
+    # the study's setting (docs/results.md): 10x fewer epochs, 10x the learning rate, half the data
+    "fast": {"epochs": 200, "lr": 1e-2, "lr_decay_epoch": 150, "subsample": 20},
+    "fast100": {"epochs": 100, "lr": 1e-2, "lr_decay_epoch": 75, "subsample": 20},
 }
 
 
@@ -50,6 +53,28 @@ def parse_config(text: str) -> tuple[str, dict]:
             raise argparse.ArgumentTypeError(f"unknown key {key!r}; valid: {sorted(cfg)}")
         cfg[key] = float(value) if key == "lr" else int(value)
     return name, cfg
+
+
+def time_epochs(shape: str, method: str, cfg: dict, epochs: int) -> dict:
+    """Wall time of the first ``epochs`` epochs of a configuration, extrapolated to all of them
+    (per-epoch cost is constant: full batch, fixed data); no metrics (the model is unfinished)."""
+    import torch
+
+    from skills.evaluate import _library
+    from skills.lasa import load_shape
+
+    skill = load_shape(shape, subsample=cfg["subsample"])
+    base = "euclidean_flow" if method == "projected_euclidean_flow" else method
+    stamps = []
+    _library().train(skill.train_demos, skill.manifold, method=base, epochs=epochs,
+                     lr=cfg["lr"], lr_decay_epoch=cfg["lr_decay_epoch"], seed=0,
+                     dtype=torch.float64, progress=True, samples_per_demo=None,
+                     num_threads=torch.get_num_threads(),
+                     callback=lambda e, loss: stamps.append(time.perf_counter()))
+    per_epoch = (stamps[-1] - stamps[0]) / max(len(stamps) - 1, 1)
+    return {"shape": shape, "method": method, **cfg, "timed_epochs": epochs,
+            "s_per_epoch": round(per_epoch, 4),
+            "train_time_s": round(per_epoch * cfg["epochs"], 1), "extrapolated": True}
 
 
 def run_one(shape: str, method: str, cfg: dict, n_starts: int) -> dict:
@@ -83,11 +108,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--shapes", nargs="+", default=["WShape"])
     parser.add_argument("--configs", nargs="+", type=parse_config,
-                        default=[parse_config("paper"), parse_config("fast")])
+                        default=[parse_config(c) for c in CONFIGS])
     parser.add_argument("--methods", nargs="+", default=["rsds"],
                         choices=["rsds", "euclidean_flow", "projected_euclidean_flow"])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--n-starts", type=int, default=1000)
+    parser.add_argument("--time-only-above", type=int, default=None, metavar="EPOCHS",
+                        help="for configurations with more epochs than this, time only this "
+                             "many epochs and extrapolate (no metrics)")
     args = parser.parse_args(argv)
     import torch
 
@@ -98,14 +126,19 @@ def main(argv: list[str] | None = None) -> int:
             for method in args.methods:
                 load0 = os.getloadavg()[0]
                 print(f"{shape} {method} {name} {cfg}", file=sys.stderr, flush=True)
-                r = {"config": name, **run_one(shape, method, cfg, args.n_starts),
-                     "load_avg_1min_before": round(load0, 2)}
+                cap = args.time_only_above
+                if cap is not None and cfg["epochs"] > cap:
+                    r = time_epochs(shape, method, cfg, cap)
+                else:
+                    r = run_one(shape, method, cfg, args.n_starts)
+                r = {"config": name, **r, "load_avg_1min_before": round(load0, 2),
+                     "load_avg_1min_after": round(os.getloadavg()[0], 2)}
                 results.append(r)
                 print(json.dumps(r), file=sys.stderr, flush=True)
     paper = {(r["shape"], r["method"]): r for r in results if r["config"] == "paper"}
     for r in results:
         ref = paper.get((r["shape"], r["method"]))
-        if ref is not None and r is not ref:
+        if ref is not None and r is not ref and "dtwd" in ref and "dtwd" in r:
             r["dtwd_ratio"] = round(r["dtwd"] / ref["dtwd"], 3)
             r["meets_target"] = bool(r["success_rate"] >= 100.0 and r["dtwd_ratio"] <= 1.10)
     out = {"benchmark": "lasa-s2-training", "python": platform.python_version(),

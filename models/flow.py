@@ -71,15 +71,20 @@ class EtaMLP(nn.Module):
 
 
 def mlp_jvp(ws, bs, z, t, dz):
-    """tanh MLP on [z, t] and its derivative along the z-frame dz (N, k, n) (t is fixed)."""
+    """tanh MLP on [z, t] and its derivative along the z-frame dz (N, k, n) (t is fixed).
+
+    ws[i] (out, in) as in nn.Linear; the first layer's last input column multiplies t."""
     n = z.shape[-1]
-    h = z @ ws[0][:, :n].T + t * ws[0][:, n] + bs[0]
-    dh = None if dz is None else dz @ ws[0][:, :n].T
+    w0 = ws[0][:, :n].T
+    h = torch.addmm(t * ws[0][:, n] + bs[0], z, w0) if z.ndim == 2 else \
+        z @ w0 + (t * ws[0][:, n] + bs[0])
+    dh = None if dz is None else dz @ w0
     for w, b in zip(ws[1:], bs[1:]):
         a = torch.tanh(h)
+        wt = w.T
         if dh is not None:
-            dh = ((1 - a * a).unsqueeze(-2) * dh) @ w.T
-        h = a @ w.T + b
+            dh = ((1 - a * a).unsqueeze(-2) * dh) @ wt
+        h = torch.addmm(b, a, wt) if a.ndim == 2 else a @ wt + b
     return h, dh
 
 

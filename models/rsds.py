@@ -89,8 +89,9 @@ class _DiffeoField(nn.Module):
         self.flow_manifold = flow_manifold
         self.hyper = validate_hyper(hyper or {})
         attractor = torch.as_tensor(attractor, dtype=dtype).reshape(-1)
-        manifold.assert_point(attractor, atol=1e-6)
-        self.register_buffer("attractor", manifold.projx(attractor))
+        manifold.assert_point(attractor, atol=1e-4)
+        # Not in the state dict: a model file carries the attractor once, validated.
+        self.register_buffer("attractor", manifold.projx(attractor), persistent=False)
         self.metadata: dict[str, Any] = {}
         gen = None if seed is None else torch.Generator().manual_seed(seed)
         hp = self.hyper

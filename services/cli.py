@@ -156,9 +156,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    # Extensions parse their own options (argparse's REMAINDER drops leading "--flags").
+    split = 2 if argv[:1] == ["--root"] else 0
+    if len(argv) > split and argv[split] in EXTENSIONS:
+        if split:
+            import os
+
+            os.environ["RSDS_HOME"] = argv[1]
+        module = importlib.import_module(EXTENSIONS[argv[split]][0])
+        return _run(lambda: module.main(argv[split + 1:]))
+    args = parser.parse_args(argv)
+    return _run(lambda: args.func(args))
+
+
+def _run(fn) -> int:
     try:
-        return int(args.func(args) or 0)
+        return int(fn() or 0)
     except KeyboardInterrupt:
         return 130
     except Exception as exc:  # one clear line for the user instead of a traceback

@@ -77,7 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="LASA shapes (default: the paper's seven: %(default)s)")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS,
                    metavar="METHOD", help=f"methods to evaluate (default: all; {', '.join(METHODS)})")
-    p.add_argument("--seeds", type=_positive_int, default=3, help="seeds 0..N-1 (default 3)")
+    p.add_argument("--seeds", type=_positive_int, default=3, help="N seeds (default 3)")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="seeds are FIRST..FIRST+N-1 (default 0); lets runs split the seeds")
     p.add_argument("--epochs", type=_positive_int, default=2000,
                    help="training epochs (default 2000, the paper's)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
@@ -97,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train Projected EuclideanFlow as a model of its own instead of "
                         "projecting the EuclideanFlow model (the paper's way)")
     p.add_argument("--figures", choices=("first-seed", "all", "none"), default="first-seed",
-                   help="which seeds get field and stability pictures (default first-seed)")
+                   help="which seeds get field and stability pictures (default first-seed: seed 0 only)")
     p.add_argument("--resume", action="store_true",
                    help="keep the rows already in DIR/results.csv and skip their units")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
@@ -386,10 +388,10 @@ def main(argv: list[str]) -> int:
     from tqdm import tqdm
 
     task_args = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    tasks = [{"shape": s, "seed": seed, "args": task_args, "threads": 1 if args.jobs > 1 else
-              max(1, (os.cpu_count() or 1)), "progress": args.jobs == 1,
+    tasks = [{"shape": s, "seed": seed, "args": task_args, "threads": 1, "progress": args.jobs == 1,
               "figures": args.figures == "all" or (args.figures == "first-seed" and seed == 0)}
-             for seed in range(args.seeds) for s in args.shapes if (s, seed) not in done]
+             for seed in range(args.first_seed, args.first_seed + args.seeds)
+             for s in args.shapes if (s, seed) not in done]
     print(f"rsds eval lasa: {len(tasks)} (shape, seed) units, methods {args.methods}, "
           f"{args.epochs} epochs, subsample {args.subsample}, {args.jobs} job(s) -> {out}",
           file=sys.stderr)

@@ -65,9 +65,10 @@ class View:
         """Pixel centres of the disk, as sphere points (m, 3), and their mask (res, res)."""
         u = np.linspace(-1, 1, res)
         uu, vv = np.meshgrid(u, u)
-        inside = uu**2 + vv**2 < 1.0
+        inside = uu**2 + vv**2 < 1.0 + 4.0 / res  # a pixel beyond the rim: clipped when drawn
         w = np.sqrt(np.clip(1 - uu**2 - vv**2, 0, None))
         pts = uu[..., None] * self.right + vv[..., None] * self.up + w[..., None] * self.n
+        pts = pts / np.linalg.norm(pts, axis=-1, keepdims=True)
         return pts[inside], inside
 
 
@@ -93,7 +94,9 @@ def _sphere_disk(ax, view: View, image: np.ndarray | None = None, cmap="viridis"
         shade = np.where(uu**2 + vv**2 < 1, 0.55 + 0.45 * shade, np.nan)
         im = ax.imshow(shade, origin="lower", extent=(-1, 1, -1, 1), cmap="Greys_r", vmin=0,
                        vmax=1.3, zorder=0)
-    ax.add_patch(_plt().Circle((0, 0), 1.0, fill=False, lw=1.0, color="0.3"))
+    rim = _plt().Circle((0, 0), 1.0, fill=False, lw=1.0, color="0.3")
+    ax.add_patch(rim)
+    im.set_clip_path(rim)
     ax.set_xlim(-1.05, 1.05)
     ax.set_ylim(-1.05, 1.05)
     ax.set_aspect("equal")

@@ -28,7 +28,7 @@ LOG_SERIES_BELOW = 1e-4  # sphere._LOG_SERIES_BELOW[float64]
 
 
 # --- scalar series (models/manifolds/_series.py) -------------------------------------------------
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def cos_sinc_q2(s):
     """cos(r), sin(r)/r, (r cos r - sin r)/r^3 at s = r^2 (``_series.cos_sinc_q2``)."""
     if s < SERIES_BELOW:
@@ -45,7 +45,7 @@ def cos_sinc_q2(s):
     return cos, sinc, (cos - sinc) / s
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def dq2_ds(s, sinc, q2):
     """d q2 / d(r^2) (``_series.dq2_ds``)."""
     if s < SERIES_BELOW:
@@ -118,7 +118,7 @@ def logmap(ftype, fstart, fsize, x, y, out):
             out[i] = ratio * out[i]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def safe_norm(v):
     n2 = 0.0
     for i in range(v.shape[0]):
@@ -378,6 +378,7 @@ def integrate(lay, net, x, dx, n_charts, steps, rk4, y, dy, ws, sw):
     hh = 1.0 / total
     c[:] = x
     dc[:, :] = dx
+    inside = n_charts < 0  # False, typed as a run-time bool (one chart_field signature)
     for i in range(n_charts):
         w[:] = 0.0
         dw[:, :] = 0.0
@@ -404,7 +405,7 @@ def integrate(lay, net, x, dx, n_charts, steps, rk4, y, dy, ws, sw):
                 for r in range(dw.shape[0]):
                     for q in range(dw.shape[1]):
                         dwt[r, q] = dw[r, q] + a * dinc[r, q]
-                chart_field(lay, net, c, wt, ts, dc, dwt, False, inc, dinc, ws)
+                chart_field(lay, net, c, wt, ts, dc, dwt, inside, inc, dinc, ws)
                 wgt = 1.0 if stage == 2 else 2.0
                 for q in range(w.shape[0]):
                     acc[q] = acc[q] + wgt * inc[q]

@@ -97,7 +97,8 @@ class FastField:
         self._args_head = (flay, fdim, model.eta is not None, net, int(hp["n_charts"]),
                            int(hp["steps_per_chart"]), _SOLVERS[hp["solver"]])
         self.attractor = attractor
-        # y* = psi(x*) by this kernel, so that x = x* gives y = y* bit for bit (v = 0 exactly)
+        # y* = psi(x*) by this kernel, so that x = x* gives y = y* bit for bit (then v is 0
+        # up to the rounding of Log_y(y), ~1e-15, as on the training path)
         if model.eta is None:
             self.latent_attractor = attractor.copy()
         else:

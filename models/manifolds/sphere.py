@@ -166,13 +166,27 @@ class Sphere(Manifold):
         out = p * xi + a * qwc
         if dc is None and dw is None and dxi is None:
             return out, None
-        ds = 2.0 * _frame_dot(dw, w)
         dq2 = dq2_ds(s, sinc, q2)
         dcos = -0.5 * sinc
         dsinc = 0.5 * q2
         dp = -dsinc / sinc**2
         dm = sinc + s * dsinc
         dq = -dq2 / sinc + q2 * dsinc / sinc**2
+        if dc is not None and dw is not None and dxi is not None:
+            # The flow's path, with every frame: the same formula with the frame dot
+            # products and the two rank-one terms as batched matmuls (fewer, larger ops).
+            g1 = dw @ torch.stack([w, xi], -1)  # (..., k, 2): <dw, w>, <dw, xi>
+            g2 = dxi @ torch.stack([w, c], -1)  # <dxi, w>, <dxi, c>
+            g3 = dc @ xi.unsqueeze(-1)  # <dc, xi>
+            ds = 2.0 * g1[..., :1]
+            da = ds * (dcos * xw - dm * xc).unsqueeze(-2) \
+                + cos.unsqueeze(-2) * (g2[..., :1] + g1[..., 1:]) \
+                - m.unsqueeze(-2) * (g2[..., 1:] + g3)
+            rank_one = torch.stack([dp * xi + a * dq * w, qwc], -2)  # (..., 2, n)
+            d = torch.cat([ds, da], -1) @ rank_one
+            return out, d + p.unsqueeze(-2) * dxi + (a * q).unsqueeze(-2) * dw \
+                + a.unsqueeze(-2) * dc
+        ds = 2.0 * _frame_dot(dw, w)
         dxw = _frame_dot(dxi, w) + _frame_dot(dw, xi)
         dxc = _frame_dot(dxi, c) + _frame_dot(dc, xi)
         da = _col(ds) * (dcos * xw - dm * xc).unsqueeze(-2) \

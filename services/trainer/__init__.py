@@ -9,3 +9,7 @@ store with atomic versioned writes), ``demofile`` (the documented demonstration 
 See docs/trainer.md. This package's ``__init__`` imports nothing heavy: ``demofile`` is usable
 with numpy alone.
 """
+
+from services.trainer.demofile import DemoFileError, load_demos, save_demos
+
+__all__ = ["DemoFileError", "load_demos", "save_demos"]

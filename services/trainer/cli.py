@@ -109,7 +109,10 @@ def _follow(job, *, quiet: bool, timeout: float | None) -> None:
                 if p.epochs and bar.total != p.epochs:
                     bar.total = p.epochs
                 bar.n = p.epoch
-                post = {"status": p.status}
+                stage = p.status
+                if p.status == "running" and p.message.startswith(("measuring", "validating")):
+                    stage = "validating"
+                post = {"status": stage}
                 if p.loss is not None:
                     post["loss"] = f"{p.loss:.3g}"
                 if p.eta_s is not None and p.status == "running":

@@ -11,8 +11,10 @@ Publishers:
 
 A job's life: checked at submission (validation.py), written to its job folder (jobs.py),
 queued, trained by ``python -m services.trainer.worker FOLDER`` whose stdout carries JSON
-progress lines, validated here (finite weights, success rate on sampled starts), installed in
-the model store as version max+1 (store.py), published.
+progress lines and which measures the success rate of the file it wrote (a heavy rollout: in
+the worker, so a cancel stops it and this process stays responsive), validated here (the file
+loads, finite weights, the success rate above the threshold), installed in the model store as
+version max+1 (store.py), published.
 """
 
 from __future__ import annotations
@@ -53,9 +55,10 @@ class ModelInvalid(ValueError):
     """A trained model that must not be stored, with the reason."""
 
 
-def validate_model(path: Path, *, n_starts: int, seed: int, min_success_rate: float) -> tuple[object, float]:
-    """Load a trained model file and check it: the file (models.load_model), finite weights,
-    success rate on sampled starts. Returns (model, success rate)."""
+def validate_model(path: Path, *, success_rate: float | None, min_success_rate: float):
+    """Load a trained model file and check it: the file (models.load_model: format, shapes,
+    finite values, velocity probe), every tensor of its state finite, and the success rate the
+    worker measured on this file at least ``min_success_rate``. Returns the model."""
     import models
 
     try:
@@ -65,12 +68,12 @@ def validate_model(path: Path, *, n_starts: int, seed: int, min_success_rate: fl
     for name, tensor in list(model.state_dict().items()):
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             raise ModelInvalid(f"the trained model has non-finite values in {name}")
-    rate = models.success_rate(model, n_starts=n_starts, seed=seed)
-    rate = float(rate["success_rate"] if isinstance(rate, dict) else rate)
-    if not rate >= min_success_rate:
-        raise ModelInvalid(f"success rate {rate:.3f} on {n_starts} sampled starts is below the "
-                           f"threshold {min_success_rate:g}")
-    return model, rate
+    if success_rate is None:
+        raise ModelInvalid("the worker reported no success rate")
+    if not success_rate >= min_success_rate:
+        raise ModelInvalid(f"success rate {success_rate:.3f} on {model.metadata.get('success_starts')} sampled "
+                           f"starts is below the threshold {min_success_rate:g}")
+    return model
 
 
 @dataclass
@@ -86,6 +89,7 @@ class Job:
     loss: float | None = None
     eta_s: float | None = None
     model_version: int | None = None
+    success_rate: float | None = None
     proc: subprocess.Popen | None = field(default=None, repr=False)
     cancel_requested: bool = False
     last_publish: float = 0.0
@@ -216,12 +220,14 @@ class Trainer:
                     self._finish(job, J.FAILED, f"trainer error: {type(exc).__name__}: {exc}")
 
     def _run(self, job: Job) -> None:
+        # fork+exec of a fresh interpreter (no Python runs in between, so the open Zenoh session
+        # is never used by a forked child). The worker's PR_SET_PDEATHSIG follows this thread,
+        # which lives until the worker has ended.
         env = dict(os.environ, RSDS_TRAINER_PID=str(os.getpid()))
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO), env.get("PYTHONPATH")) if p)
         with open(job.folder / J.LOG_FILE, "wb") as err:
             proc = subprocess.Popen([sys.executable, "-m", "services.trainer.worker", str(job.folder.resolve())],
-                                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err, env=env,
-                                    cwd=str(_REPO))
+                                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err, env=env)
         (job.folder / J.PID_FILE).write_text(str(proc.pid))
         with self._cond:
             job.proc = proc
@@ -239,6 +245,15 @@ class Trainer:
                 with self._cond:
                     job.message = "training"
                     self._record(job)
+            elif kind == "validating":
+                with self._cond:
+                    job.message, job.eta_s = "measuring the success rate", None
+                    self._record(job)
+            elif kind == "validated":
+                try:
+                    job.success_rate = float(event["success_rate"])
+                except (KeyError, TypeError, ValueError):
+                    pass
             elif kind == "error":
                 error = str(event.get("message", "unknown error"))[:500]
         proc.stdout.close()
@@ -275,9 +290,10 @@ class Trainer:
 
     def _validate_and_install(self, job: Job) -> None:
         s = job.settings
+        rate = job.success_rate
         try:
-            model, rate = validate_model(job.folder / J.MODEL_FILE, n_starts=s["n_starts"], seed=s["seed"],
-                                         min_success_rate=s["min_success_rate"])
+            model = validate_model(job.folder / J.MODEL_FILE, success_rate=rate,
+                                   min_success_rate=s["min_success_rate"])
         except ModelInvalid as exc:
             with self._cond:
                 self._finish(job, J.FAILED, f"model refused: {exc}")
@@ -289,7 +305,7 @@ class Trainer:
                 return
         import models
 
-        model.metadata.update({"success_rate": rate, "success_starts": s["n_starts"], "skill": job.skill})
+        model.metadata["skill"] = job.skill
 
         def file_bytes(version: int) -> bytes:
             model.metadata["version"] = version

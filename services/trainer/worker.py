@@ -1,11 +1,14 @@
 """The training worker: ``python -m services.trainer.worker JOB_FOLDER``.
 
 Reads the job folder (services/trainer/jobs.py), trains, writes ``model.rsds`` into the folder
-atomically, and reports on stdout, one JSON object a line:
+atomically, measures the success rate of the model read back from that file (so it is the
+stored model's), and reports on stdout, one JSON object a line:
 
     {"event": "started"}
     {"event": "progress", "epoch": 12, "epochs": 200, "loss": 0.031, "elapsed": 1.9}
     {"event": "trained", "model": "model.rsds", "elapsed": 30.2}
+    {"event": "validating", "n_starts": 1000}
+    {"event": "validated", "success_rate": 0.998, "elapsed": 95.0}
     {"event": "error", "message": "..."}
 
 It lives only as long as its trainer: the kernel kills it when the trainer dies (Linux
@@ -90,11 +93,25 @@ def run(folder: Path) -> int:
     if "version" in meta:  # the library's version; "version" is the model version in the store
         meta["library_version"] = meta.pop("version")
     meta.update({"skill": spec["skill"], "job": spec["job"], "settings": settings})
-    tmp = folder / f".{MODEL_FILE}.tmp"
-    tmp.write_bytes(models.model_to_bytes(model))
-    os.replace(tmp, folder / MODEL_FILE)
+    _write(folder / MODEL_FILE, model)
     emit({"event": "trained", "model": MODEL_FILE, "elapsed": time.monotonic() - t0})
+
+    n_starts, seed = int(settings["n_starts"]), int(settings["seed"])
+    emit({"event": "validating", "n_starts": n_starts})
+    stored = models.load_model(folder / MODEL_FILE)
+    rate = float(models.success_rate(stored, n_starts=n_starts, seed=seed))
+    stored.metadata.update({"success_rate": rate, "success_starts": n_starts, "success_seed": seed})
+    _write(folder / MODEL_FILE, stored)
+    emit({"event": "validated", "success_rate": rate, "elapsed": time.monotonic() - t0})
     return 0
+
+
+def _write(path: Path, model) -> None:
+    import models
+
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(models.model_to_bytes(model))
+    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> int:

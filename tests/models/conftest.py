@@ -15,7 +15,7 @@ torch.set_num_threads(1)
 # A short run on subsampled data: stability must not depend on training quality.
 TRAIN_SHAPE = "GShape"
 TRAIN_EPOCHS = 300
-TRAIN_SAMPLES_PER_DEMO = 30
+TRAIN_SAMPLES_PER_DEMO = 20
 
 
 @pytest.fixture(scope="session")

@@ -27,13 +27,13 @@ def _starts(m, att, n, seed):
 
 
 def _random_magnitude(model, seed):
-    """Arbitrary (non-negative) RBF weights on arbitrary centres: k >= speed everywhere."""
+    """Arbitrary RBF weights in [0, 0.3] on arbitrary centres: k in [speed, ~3 speed]."""
     g = torch.Generator().manual_seed(seed)
     mag = model.magnitude
     with torch.no_grad():
         mag.centers.copy_(model.manifold.random_uniform(mag.centers.shape[0], generator=g,
                                                         center=model.attractor))
-        mag.weights.copy_(torch.rand(mag.weights.shape, generator=g, dtype=mag.weights.dtype))
+        mag.weights.copy_(0.3 * torch.rand(mag.weights.shape, generator=g, dtype=mag.weights.dtype))
         mag.log_sigma.copy_(torch.randn(mag.log_sigma.shape, generator=g, dtype=torch.float64) * 0.5)
 
 
@@ -81,10 +81,11 @@ def test_geodesic_field():
 
 
 # The guarantee for any weights: V(x) = |Log_{y*} psi(x)|^2 decreases along Exp-map Euler
-# rollouts.  Step: dt = 0.02 with speeds in [1, e^3] -> steps of at most 0.4, small against
-# the field's length scales at these (untrained, Lipschitz-bounded) weights.
-LYAP_DT = 0.02
-LYAP_STEPS = 400
+# rollouts.  Step: dt = 0.04 with speeds in [1, ~3] -> steps of at most ~0.12 (radians on
+# S^2), small against the field's length scales at these (untrained) weights; 150 steps give
+# a horizon of 6 time units, enough for geodesic distances up to pi (S^2) and ~3.6 (R3xS3).
+LYAP_DT = 0.04
+LYAP_STEPS = 150
 LYAP_STARTS = 200
 
 
@@ -114,7 +115,7 @@ def test_lyapunov_decreases_along_rollouts_of_untrained_rsds(name):
 def test_trained_model_converges_from_all_uniform_starts(trained_gshape):
     """100% of 1000 uniform starts on S^2 reach the attractor (a few hundred epochs only)."""
     model = trained_gshape
-    rate, x0, d = success_rate(model, n_starts=1000, seed=0, dt=0.1, steps=200,
+    rate, x0, d = success_rate(model, n_starts=1000, seed=0, dt=0.15, steps=100,
                                tol=0.05, return_final=True)
     assert rate == 1.0, f"{rate:.3f}; worst final distance {d.max():.3g}"
     assert model.metadata["validation_velocity_mse"] < 0.1

@@ -58,7 +58,7 @@ def test_a_job_ends_with_a_new_version_served_and_its_velocities(processes, zeno
 
 def test_queue_full_is_busy_and_cancel_stops_queued_and_running_jobs(processes, zenoh_env, tmp_path):
     zenoh_env["RSDS_JOBS"] = str(tmp_path / "jobs")
-    processes.start("serve", "trainer", "--queue", "1", name="trainer")
+    trainer = processes.start("serve", "trainer", "--queue", "1", name="trainer")
     demos = lasa_demos()
     with client_for(zenoh_env) as client:
         client.wait_for("trainer", timeout=STARTUP_TIMEOUT)
@@ -83,6 +83,15 @@ def test_queue_full_is_busy_and_cancel_stops_queued_and_running_jobs(processes, 
             running.result(timeout=10)
         assert not _alive(pid)
         assert not (tmp_path / "models" / "a").exists()
+        # a trainer stopped (SIGTERM) mid-job fails the job, and says so
+        last = client.train("d", demos, manifold="S2", **LONG)
+        while last.progress(refresh=True).epoch == 0:
+            assert time.monotonic() < deadline + 30
+            time.sleep(0.2)
+        processes.stop(trainer)
+        with pytest.raises(TrainingFailed, match="shut down during the job") as err:
+            last.result(timeout=10)
+        assert not isinstance(err.value, TrainingCanceled)
 
 
 def _alive(pid: int) -> bool:

@@ -145,3 +145,19 @@ def test_skill_server_loads_the_newest_valid_version_of_each_skill(tmp_path):
     registry = SkillRegistry()
     assert registry.load_dir(tmp_path / "models") == 1
     assert registry.version("arc") == 10  # numeric order (10 > 2), and 11 is refused
+
+
+def test_a_trained_model_is_validated_before_it_is_stored(tmp_path):
+    from services.trainer.service import ModelInvalid, validate_model
+    from tests.services.trainer_helpers import geodesic_bytes
+
+    path = tmp_path / "model.rsds"
+    path.write_bytes(geodesic_bytes("arc", 1, manifold="S2"))
+    assert validate_model(path, success_rate=0.95, min_success_rate=0.9).metadata["skill"] == "arc"
+    with pytest.raises(ModelInvalid, match="below the threshold 0.9"):
+        validate_model(path, success_rate=0.5, min_success_rate=0.9)
+    with pytest.raises(ModelInvalid, match="no success rate"):
+        validate_model(path, success_rate=None, min_success_rate=0.9)
+    path.write_bytes(path.read_bytes()[:-10])
+    with pytest.raises(ModelInvalid, match="does not load"):
+        validate_model(path, success_rate=1.0, min_success_rate=0.9)

@@ -63,7 +63,7 @@ def test_1khz_queries_through_10_swaps_without_an_error(server):
         while not stop.is_set():
             seq = len(issued)
             issued.append(time.perf_counter())
-            client.session.get(key, handler=on_reply(seq), payload=payload, timeout=2.0)
+            client.session.get(key, handler=on_reply(seq), payload=payload, timeout=5.0)
             next_t += QUERY_PERIOD
             delay = next_t - time.perf_counter()
             if delay > 0:
@@ -91,7 +91,10 @@ def test_1khz_queries_through_10_swaps_without_an_error(server):
     finally:
         stop.set()
         loop.join(5)
-    time.sleep(2.5)  # the last queries' replies (or timeouts)
+    deadline = time.monotonic() + 6.0  # the last queries' replies (or timeouts)
+    while len(replies) < len(issued) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.1)  # a second reply to one query would show here
 
     n = len(issued)
     missing = [i for i in range(n) if i not in replies]

@@ -1,0 +1,177 @@
+"""The fast inference path (models.fast) computes the training path's velocity.
+
+Equality only (timing lives in bench/bench_inference.py): 10,000 states per model, uniform
+on the manifold, plus states near and at the attractor, for RSDS on S^2, R^3 x S^3 and R^2,
+the EuclideanFlow baselines (plain and projected), RSDS.geodesic, and the RK4 solver.
+Weights are "trained-looking": larger than the initialisation (so the spectral-norm cap is
+active), non-zero RBF weights, spread centres and widths.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from models import RSDS, EuclideanFlow
+from models.fast import FastField, compile_field
+from models.manifolds import Euclidean, Product, Sphere
+
+VELOCITY_ATOL = 1e-9  # absolute, in the model's velocity units (speed ~ 1)
+N_UNIFORM = 10_000
+
+S2 = Sphere(2)
+POSE = Product(Euclidean(3), Sphere(3))
+R2 = Euclidean(2)
+ATTRACTORS = {
+    "S2": [0.0, 0.6, 0.8],
+    "R3xS3": [0.3, -0.2, 0.5, 0.0, 0.0, 0.6, 0.8],
+    "R2": [0.5, -0.3],
+}
+MANIFOLDS = {"S2": S2, "R3xS3": POSE, "R2": R2}
+
+
+def trained_looking(model, seed: int, weight_scale: float = 3.0):
+    """Random weights of trained scale: MLP x weight_scale (capped by layer_lipschitz), RBF
+    centres spread over the data manifold, widths around 0.5, weights of either sign."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        if model.eta is not None:
+            for w in model.eta.weights:
+                w.mul_(weight_scale)
+            for b in model.eta.biases:
+                b.mul_(weight_scale)
+        mag = model.magnitude
+        k = mag.centers.shape[0]
+        if k:
+            att = model.attractor
+            pts = model.manifold.random_uniform(k, generator=gen, center=att, radius=0.8)
+            mag.centers.copy_(pts)
+            mag.log_sigma.copy_(math.log(0.5) + 0.3 * torch.randn(k, generator=gen,
+                                                                  dtype=torch.float64))
+            mag.weights.copy_(1.5 * torch.randn(k, generator=gen, dtype=torch.float64))
+    return model
+
+
+def states(manifold, attractor, seed: int, n_uniform: int = N_UNIFORM) -> np.ndarray:
+    """Uniform states (Euclidean factors in the cube attractor +- 1), states at distances
+    1e-10 .. 1e-1 from the attractor, and the attractor itself (the model's, projected)."""
+    gen = torch.Generator().manual_seed(seed)
+    att = torch.as_tensor(attractor, dtype=torch.float64)
+    uni = manifold.random_uniform(n_uniform, generator=gen, center=att, radius=1.0)
+    radii = torch.logspace(-10, -1, 40, dtype=torch.float64).unsqueeze(-1)
+    dirs = manifold.proju(att.expand(40, -1), torch.randn(40, att.shape[0], generator=gen,
+                                                          dtype=torch.float64))
+    near = manifold.expmap(att.expand(40, -1), radii * dirs / dirs.norm(dim=-1, keepdim=True))
+    return torch.cat([uni, near, att.unsqueeze(0)]).numpy()
+
+
+def assert_agrees(model, x: np.ndarray):
+    fast = compile_field(model)
+    v_fast = fast.velocity(x)
+    with torch.no_grad():
+        v_ref = model.velocity(torch.from_numpy(x)).numpy()
+    assert v_fast.shape == v_ref.shape and v_fast.dtype == np.float64
+    assert np.isfinite(v_fast).all()
+    err = np.abs(v_fast - v_ref).max(axis=1)
+    worst = int(err.argmax())
+    assert err[worst] <= VELOCITY_ATOL, (
+        f"{model.kind} on {model.manifold}: state {worst} {x[worst]} differs by "
+        f"{err[worst]:.3g} (fast {v_fast[worst]}, training path {v_ref[worst]})")
+    # at the attractor both are 0 up to rounding: Log_y(y) is ~1e-16 on a sphere, times the
+    # goal factor tanh(r / goal_radius) ~ 1e-15; its direction is arbitrary on both paths
+    assert np.abs(v_fast[-1]).max() <= 1e-12 and np.abs(v_ref[-1]).max() <= 1e-12
+    return fast, v_fast
+
+
+CASES = [
+    # id, builder (weights then made trained-looking)
+    ("rsds-S2-w32", lambda: RSDS(S2, ATTRACTORS["S2"], {"width": 32, "speed": 0.7}, seed=1)),
+    # uncapped layers: max step Lipschitz ~0.6 (still invertible), cond(D psi) up to ~360
+    ("rsds-S2-w32-uncapped", lambda: RSDS(S2, ATTRACTORS["S2"],
+                                          {"width": 32, "layer_lipschitz": None}, seed=1)),
+    ("rsds-R3xS3-w16", lambda: RSDS(POSE, ATTRACTORS["R3xS3"], {"width": 16, "speed": 0.7},
+                                    seed=2)),
+    ("rsds-R2-w32", lambda: RSDS(R2, ATTRACTORS["R2"], {"width": 32}, seed=3)),
+    ("euclidean_flow-S2", lambda: EuclideanFlow(S2, ATTRACTORS["S2"], {"width": 32}, seed=4)),
+    ("projected_euclidean_flow-S2",
+     lambda: EuclideanFlow(S2, ATTRACTORS["S2"], {"width": 32}, projected=True, seed=5)),
+    ("projected_euclidean_flow-R3xS3",
+     lambda: EuclideanFlow(POSE, ATTRACTORS["R3xS3"], {"width": 16}, projected=True, seed=6)),
+]
+
+
+@pytest.mark.parametrize("name,build", CASES, ids=[c[0] for c in CASES])
+def test_fast_path_agrees_with_training_path(name, build):
+    model = trained_looking(build(), seed=len(name),
+                            weight_scale=4.0 if name.endswith("uncapped") else 3.0)
+    assert_agrees(model, states(model.manifold, model.attractor, seed=7))
+
+
+@pytest.mark.parametrize("manifold_name", ["S2", "R3xS3"])
+def test_fast_path_agrees_with_rk4(manifold_name):
+    """RK4 chart steps (4 chart-field evaluations a step; fewer states, same checks)."""
+    m, att = MANIFOLDS[manifold_name], ATTRACTORS[manifold_name]
+    model = trained_looking(RSDS(m, att, {"width": 16, "solver": "rk4", "n_charts": 2},
+                                 seed=8), seed=9)
+    assert_agrees(model, states(m, model.attractor, seed=10, n_uniform=2000))
+
+
+def test_fast_path_agrees_without_flow_and_without_centres():
+    """flow=False with RBF centres, and n_centers=0 (constant magnitude) with a flow."""
+    model = trained_looking(RSDS(POSE, ATTRACTORS["R3xS3"], {"flow": False}, seed=11), seed=12)
+    assert_agrees(model, states(POSE, model.attractor, seed=13))
+    model = trained_looking(RSDS(S2, ATTRACTORS["S2"], {"n_centers": 0, "hidden_layers": 1},
+                                 seed=14), seed=15)
+    assert_agrees(model, states(S2, model.attractor, seed=16, n_uniform=2000))
+
+
+@pytest.mark.parametrize("manifold_name", ["S2", "R3xS3", "R2"])
+def test_geodesic_model_and_its_cut_locus(manifold_name):
+    """RSDS.geodesic (psi = identity), including the antipode of the attractor on spheres:
+    both paths take Log's cut-locus fallback (pi times the first tangent basis vector)."""
+    m, att = MANIFOLDS[manifold_name], ATTRACTORS[manifold_name]
+    model = RSDS.geodesic(m, att, speed=0.25, goal_radius=0.1)
+    x = states(m, model.attractor, seed=17)
+    if manifold_name != "R2":
+        anti = model.attractor.numpy().copy()
+        anti[-4 if manifold_name == "R3xS3" else 0:] *= -1  # the sphere factor's antipode
+        x = np.concatenate([anti[None], x])
+    _, v = assert_agrees(model, x)
+    if manifold_name != "R2":
+        assert np.linalg.norm(v[0]) == pytest.approx(0.25, rel=1e-12)
+
+
+def test_input_handling():
+    model = RSDS.geodesic(S2, ATTRACTORS["S2"])
+    fast = compile_field(model)
+    x = states(S2, ATTRACTORS["S2"], seed=18, n_uniform=10)
+    v32 = fast.velocity(x.astype(np.float32))
+    assert v32.dtype == np.float32
+    assert fast.velocity(x[:0]).shape == (0, 3)
+    with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
+        fast.velocity(x[:, :2])
+    with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
+        fast.velocity(x[0])
+
+
+class _MyRSDS(RSDS):
+    pass
+
+
+class _MySphere(Sphere):
+    pass
+
+
+def test_unsupported_models_are_refused_clearly():
+    with pytest.raises(ValueError, match="supports RSDS and EuclideanFlow"):
+        compile_field(torch.nn.Linear(3, 3))
+    with pytest.raises(ValueError, match="supports RSDS and EuclideanFlow"):
+        compile_field(_MyRSDS(S2, ATTRACTORS["S2"], {"width": 4}))
+    with pytest.raises(ValueError, match="does not support the manifold"):
+        compile_field(RSDS(_MySphere(2), ATTRACTORS["S2"], {"width": 4}))
+    model = RSDS(S2, ATTRACTORS["S2"], {"width": 4})
+    model.hyper["solver"] = "midpoint"
+    with pytest.raises(ValueError, match="does not support the solver 'midpoint'"):
+        compile_field(model)
+    assert isinstance(compile_field(RSDS(S2, ATTRACTORS["S2"], {"width": 4})), FastField)

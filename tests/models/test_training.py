@@ -1,0 +1,94 @@
+"""``train``: input validation, callback and early stop, seeds, dtypes, product manifolds."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from models import RSDS, train
+from models.manifolds import Euclidean, Product, Sphere
+
+S2 = Sphere(2)
+R3S3 = Product(Euclidean(3), Sphere(3))
+FAST = dict(epochs=3, samples_per_demo=10, progress=False, check_invertibility=False)
+
+
+@pytest.fixture(scope="module")
+def demos(gshape_demos):
+    return gshape_demos[:3]
+
+
+def _numpy(demos):
+    return [(x.numpy(), v.numpy()) for x, v in demos]
+
+
+def test_bad_inputs_raise_clear_errors(demos):
+    x, v = demos[0]
+    cases = {
+        "non-empty": [],
+        "pair": [(x,)],
+        "NaN": [(x, torch.full_like(v, math.nan))],
+        r"shape \(T, 3\)": [(x[:, :2], v[:, :2])],
+        "off": [(x * 2, v)],
+        "single sample": [(x[-1:], v[-1:])],
+        "inconsistent goals": [demos[0], (x[:-200], v[:-200])],
+        "tangent": [(x, v + x)],
+        "positions but": [(x, v[:-1])],
+    }
+    for match, bad in cases.items():
+        with pytest.raises(ValueError, match=match):
+            train(bad, S2, **FAST)
+    with pytest.raises(ValueError, match="method"):
+        train(demos, S2, method="magic", **FAST)
+    with pytest.raises(ValueError, match="unknown training settings"):
+        train(demos, S2, widht=3, **FAST)
+
+
+def test_history_callback_early_stop_and_metadata(demos):
+    seen = []
+
+    def callback(epoch, loss):
+        seen.append((epoch, loss))
+        return epoch < 4  # stop after epoch 4
+
+    model = train(_numpy(demos), S2, epochs=50, samples_per_demo=10, progress=False,
+                  callback=callback)
+    meta = model.metadata
+    assert [e for e, _ in seen] == [0, 1, 2, 3, 4]
+    assert meta["epochs_run"] == 5 and meta["stopped_early"] is True
+    assert meta["loss_history"] == [l for _, l in seen]
+    assert meta["max_step_lipschitz"] < 1
+    assert isinstance(model, RSDS) and len(meta["data_sha256"]) == 64
+    assert torch.allclose(model.attractor, demos[0][0][-1], atol=1e-9)
+
+
+def test_seeds_are_reproducible_and_dtypes(demos):
+    a = train(demos, S2, seed=7, **FAST).metadata["loss_history"]
+    b = train(demos, S2, seed=7, **FAST).metadata["loss_history"]
+    c = train(demos, S2, seed=8, **FAST).metadata["loss_history"]
+    assert a == b and a != c
+    m32 = train(demos, S2, dtype=torch.float32, **FAST)
+    assert m32.dtype == torch.float32
+    assert m32.velocity(demos[0][0][:5]).dtype == torch.float64  # the caller's dtype
+
+
+def test_trains_on_r3xs3():
+    """Synthetic pose demos: a straight line in R^3 and a rotation about z, to one goal."""
+    t = torch.linspace(0, 1, 50, dtype=torch.float64)[:, None]
+    demos = []
+    for k in range(3):
+        p = (1 - t) * torch.tensor([0.3, 0.1 * k, 0.2], dtype=torch.float64)
+        ang = (1 - t) * (0.5 + 0.2 * k)
+        q = torch.cat([torch.zeros_like(t), torch.zeros_like(t), torch.sin(ang / 2),
+                       torch.cos(ang / 2)], dim=1)
+        x = torch.cat([p, q], dim=1)
+        v = torch.zeros_like(x)
+        v[:-1] = R3S3.logmap(x[:-1], x[1:]) / (1 / 49)
+        demos.append((x, v))
+    model = train(demos, R3S3, epochs=5, samples_per_demo=20, progress=False)
+    assert model.hyper["width"] == 16
+    x = R3S3.random_uniform(10, generator=torch.Generator().manual_seed(0), center=model.attractor)
+    with torch.no_grad():
+        assert R3S3.check_tangent(x, model.velocity(x), atol=1e-12) is None
+    assert model.metadata["final_loss"] < model.metadata["loss_history"][0]
