@@ -284,70 +284,59 @@ def chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, xi, dc, dw, dxi, cach
 
 
 # --- eta: the tanh MLP with its analytic Jacobian (flow.mlp_jvp) ---------------------------------
-@njit(cache=True)
+@njit(cache=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
 def mlp_jvp(w_in, b_in, w_hid, b_hid, w_out, b_out, z, t, dz, e, de, h, h2, dh, dh2, g):
-    """e = eta(z, t), de = D_z eta along dz (k, n).  Weights are stored transposed
-    (fan_in, fan_out) so that every inner loop is a contiguous axpy."""
+    """e = eta(z, t), de = D_z eta along dz (k, n) (``flow.mlp_jvp``), weights (fan_out,
+    fan_in) as in torch.  The dot products may be reassociated (vectorised): the result
+    differs from torch's only by the rounding of the sums."""
     n = z.shape[0]
     width = b_in.shape[0]
     kd = dz.shape[0]
     for o in range(width):
-        h[o] = 0.0
-    for i in range(n):
-        zi = z[i]
-        for o in range(width):
-            h[o] += zi * w_in[i, o]
-    for o in range(width):
-        h[o] = h[o] + t * w_in[n, o] + b_in[o]
-    for k in range(kd):
-        for o in range(width):
-            dh[k, o] = 0.0
+        acc = 0.0
         for i in range(n):
-            v = dz[k, i]
-            for o in range(width):
-                dh[k, o] += v * w_in[i, o]
+            acc += z[i] * w_in[o, i]
+        h[o] = acc + t * w_in[o, n] + b_in[o]
+        for k in range(kd):
+            acc = 0.0
+            for i in range(n):
+                acc += dz[k, i] * w_in[o, i]
+            dh[k, o] = acc
     for layer in range(w_hid.shape[0]):
-        wl = w_hid[layer]
         for o in range(width):
             a = math.tanh(h[o])
-            h[o] = a
+            h2[o] = a
             g[o] = 1.0 - a * a
-        for o in range(width):
-            h2[o] = 0.0
-        for i in range(width):
-            ai = h[i]
-            for o in range(width):
-                h2[o] += ai * wl[i, o]
-        for o in range(width):
-            h[o] = h2[o] + b_hid[layer, o]
         for k in range(kd):
-            for o in range(width):
-                dh2[k, o] = 0.0
             for i in range(width):
-                v = g[i] * dh[k, i]
-                for o in range(width):
-                    dh2[k, o] += v * wl[i, o]
-        dh[:, :] = dh2
-    nout = b_out.shape[0]
+                dh2[k, i] = g[i] * dh[k, i]
+        for o in range(width):
+            acc = 0.0
+            for i in range(width):
+                acc += h2[i] * w_hid[layer, o, i]
+            h[o] = acc + b_hid[layer, o]
+            for k in range(kd):
+                acc = 0.0
+                for i in range(width):
+                    acc += dh2[k, i] * w_hid[layer, o, i]
+                dh[k, o] = acc
     for o in range(width):
         a = math.tanh(h[o])
-        h[o] = a
+        h2[o] = a
         g[o] = 1.0 - a * a
-    for o in range(nout):
-        e[o] = 0.0
-    for i in range(width):
-        ai = h[i]
-        for o in range(nout):
-            e[o] += ai * w_out[i, o]
-    for o in range(nout):
-        e[o] = e[o] + b_out[o]
     for k in range(kd):
-        for o in range(nout):
-            de[k, o] = 0.0
         for i in range(width):
-            v = g[i] * dh[k, i]
-            for o in range(nout):
-                de[k, o] += v * w_out[i, o]
+            dh2[k, i] = g[i] * dh[k, i]
+    for o in range(b_out.shape[0]):
+        acc = 0.0
+        for i in range(width):
+            acc += h2[i] * w_out[o, i]
+        e[o] = acc + b_out[o]
+        for k in range(kd):
+            acc = 0.0
+            for i in range(width):
+                acc += dh2[k, i] * w_out[o, i]
+            de[k, o] = acc
 
 
 # --- the discrete psi with its exact differential (flow.integrate) -------------------------------
@@ -378,45 +367,50 @@ def integrate(lay, net, x, dx, n_charts, steps, rk4, y, dy, ws, sw):
     hh = 1.0 / total
     c[:] = x
     dc[:, :] = dx
-    inside = n_charts < 0  # False, typed as a run-time bool (one chart_field signature)
+    kd, n = dw.shape
+    n_stages = 4 if rk4 else 1
     for i in range(n_charts):
         w[:] = 0.0
         dw[:, :] = 0.0
         for j in range(steps):
-            kstep = i * steps + j
-            t = kstep / total
-            if not rk4:
-                chart_field(lay, net, c, w, t, dc, dw, j == 0, inc, dinc, ws)
-                for q in range(w.shape[0]):
-                    w[q] = w[q] + hh * inc[q]
-                for r in range(dw.shape[0]):
-                    for q in range(dw.shape[1]):
-                        dw[r, q] = dw[r, q] + hh * dinc[r, q]
-                continue
-            # RK4 (flow.rk4_increment): acc = k1 + 2 k2 + 2 k3 + k4
-            chart_field(lay, net, c, w, t, dc, dw, j == 0, inc, dinc, ws)
-            acc[:] = inc
-            dacc[:, :] = dinc
-            for stage in range(3):
-                a = hh if stage == 2 else 0.5 * hh
-                ts = t + hh if stage == 2 else t + 0.5 * hh
-                for q in range(w.shape[0]):
-                    wt[q] = w[q] + a * inc[q]
-                for r in range(dw.shape[0]):
-                    for q in range(dw.shape[1]):
-                        dwt[r, q] = dw[r, q] + a * dinc[r, q]
-                chart_field(lay, net, c, wt, ts, dc, dwt, inside, inc, dinc, ws)
-                wgt = 1.0 if stage == 2 else 2.0
-                for q in range(w.shape[0]):
-                    acc[q] = acc[q] + wgt * inc[q]
-                for r in range(dw.shape[0]):
-                    for q in range(dw.shape[1]):
-                        dacc[r, q] = dacc[r, q] + wgt * dinc[r, q]
-            for q in range(w.shape[0]):
-                w[q] = w[q] + hh * (acc[q] / 6)
-            for r in range(dw.shape[0]):
-                for q in range(dw.shape[1]):
-                    dw[r, q] = dw[r, q] + hh * (dacc[r, q] / 6)
+            t = (i * steps + j) / total
+            # one chart_field call site for both solvers (it is large once inlined)
+            for stage in range(n_stages):
+                if stage == 0:
+                    wt[:] = w
+                    dwt[:, :] = dw
+                    ts = t
+                else:  # RK4 (flow.rk4_increment): k2, k3 at t + h/2, k4 at t + h
+                    a = hh if stage == 3 else 0.5 * hh
+                    ts = t + hh if stage == 3 else t + 0.5 * hh
+                    for q in range(n):
+                        wt[q] = w[q] + a * inc[q]
+                    for r in range(kd):
+                        for q in range(n):
+                            dwt[r, q] = dw[r, q] + a * dinc[r, q]
+                chart_field(lay, net, c, wt, ts, dc, dwt, j == 0 and stage == 0, inc, dinc, ws)
+                if stage == 0:
+                    acc[:] = inc
+                    dacc[:, :] = dinc
+                else:  # acc = k1 + 2 k2 + 2 k3 + k4
+                    wgt = 1.0 if stage == 3 else 2.0
+                    for q in range(n):
+                        acc[q] = acc[q] + wgt * inc[q]
+                    for r in range(kd):
+                        for q in range(n):
+                            dacc[r, q] = dacc[r, q] + wgt * dinc[r, q]
+            if rk4:
+                for q in range(n):
+                    w[q] = w[q] + hh * (acc[q] / 6)
+                for r in range(kd):
+                    for q in range(n):
+                        dw[r, q] = dw[r, q] + hh * (dacc[r, q] / 6)
+            else:  # Euler
+                for q in range(n):
+                    w[q] = w[q] + hh * acc[q]
+                for r in range(kd):
+                    for q in range(n):
+                        dw[r, q] = dw[r, q] + hh * dacc[r, q]
         expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, y, dy, cache)
         c[:] = y
         dc[:, :] = dy
@@ -457,26 +451,13 @@ def solve_small(m, b):
     return True
 
 
-@njit(cache=True)
-def psi(x, flay, net, n_charts, steps, rk4, y):
-    """y = psi(x) for one state (the frame is a dummy one-row zero frame)."""
-    n = x.shape[0]
-    width = net[1].shape[0]
-    nf = flay[0].shape[0]
-    ws = (np.empty(n), np.empty((1, n)), np.empty((nf, 4)), np.empty(width), np.empty(width),
-          np.empty((1, width)), np.empty((1, width)), np.empty(width))
-    sw = (np.empty(n), np.empty(n), np.empty((1, n)), np.empty((1, n)), np.empty(n),
-          np.empty((1, n)), np.empty(n), np.empty((1, n)), np.empty(n), np.empty((1, n)))
-    integrate(flay, net, x, np.zeros((1, n)), n_charts, steps, rk4, y, np.empty((1, n)), ws, sw)
-
-
 # --- the whole velocity (RSDS / EuclideanFlow .velocity) -----------------------------------------
 @njit(cache=True, nogil=True)
-def velocity_batch(xs, out, flay, fdim, has_flow, net, n_charts, steps, rk4, y_star,
+def velocity_batch(xs, out, ys, flay, fdim, has_flow, net, n_charts, steps, rk4, y_star,
                    mlay, mag_product, centers, sigma, rbf_w, speed, kappa_max, goal_radius,
                    olay, project):
-    """Velocities of a batch xs (N, n) into out (N, n).  Returns the index of the first state
-    whose pullback matrix was singular, or -1.
+    """Velocities of a batch xs (N, n) into out (N, n) and psi(xs) into ys (N, n).  Returns
+    the index of the first state whose pullback matrix was singular, or -1.
 
     flay/fdim: flow-manifold layout (the data manifold for RSDS, R^n for EuclideanFlow);
     mlay/mag_product: the magnitude's manifold; olay/project: the output projection."""
@@ -506,6 +487,7 @@ def velocity_batch(xs, out, flay, fdim, has_flow, net, n_charts, steps, rk4, y_s
         if has_flow:
             tangent_basis(ftype, fstart, fsize, fdim, x, ex)
             integrate(flay, net, x, ex, n_charts, steps, rk4, y, jex, ws, sw)
+            ys[s] = y
             logmap(ftype, fstart, fsize, y, y_star, lg)
             r = safe_norm(lg)
             nrm = r if r > 0 else 1.0
@@ -535,6 +517,7 @@ def velocity_batch(xs, out, flay, fdim, has_flow, net, n_charts, steps, rk4, y_s
                     acc += ex[a, i] * beta[a]
                 u[i] = acc
         else:
+            ys[s] = x
             logmap(ftype, fstart, fsize, x, y_star, lg)
             r = safe_norm(lg)
             nrm = r if r > 0 else 1.0

@@ -46,21 +46,20 @@ def _f64(t: torch.Tensor) -> np.ndarray:
 
 
 def _network(model):
-    """The MLP as (w_in, b_in, w_hid, b_hid, w_out, b_out), weights transposed to
-    (fan_in, fan_out); a dummy one-unit network for models without a flow."""
+    """The MLP as (w_in, b_in, w_hid, b_hid, w_out, b_out), weights (fan_out, fan_in);
+    a dummy one-unit network for models without a flow."""
     n = model.manifold.ambient_dim
     if model.eta is None:
         z = np.zeros
-        return (z((n + 1, 1)), z(1), z((0, 1, 1)), z((0, 1)), z((1, n)), z(n))
+        return (z((1, n + 1)), z(1), z((0, 1, 1)), z((0, 1)), z((n, 1)), z(n))
     with torch.no_grad():
         ws = [_f64(w) for w in model.eta.effective_weights()]
         bs = [_f64(b) for b in model.eta.biases]
     width = bs[0].shape[0]
-    w_hid = np.ascontiguousarray(np.stack([w.T for w in ws[1:-1]])) if len(ws) > 2 \
+    w_hid = np.ascontiguousarray(np.stack(ws[1:-1])) if len(ws) > 2 \
         else np.zeros((0, width, width))
     b_hid = np.ascontiguousarray(np.stack(bs[1:-1])) if len(bs) > 2 else np.zeros((0, width))
-    return (np.ascontiguousarray(ws[0].T), bs[0], w_hid, b_hid,
-            np.ascontiguousarray(ws[-1].T), bs[-1])
+    return (ws[0], bs[0], w_hid, b_hid, ws[-1], bs[-1])
 
 
 class FastField:
@@ -97,15 +96,17 @@ class FastField:
         self._args_head = (flay, fdim, model.eta is not None, net, int(hp["n_charts"]),
                            int(hp["steps_per_chart"]), _SOLVERS[hp["solver"]])
         self.attractor = attractor
-        # y* = psi(x*) by this kernel, so that x = x* gives y = y* bit for bit (then v is 0
-        # up to the rounding of Log_y(y), ~1e-15, as on the training path)
-        if model.eta is None:
-            self.latent_attractor = attractor.copy()
-        else:
-            y = np.empty_like(attractor)
-            K.psi(attractor, flay, net, self._args_head[4], self._args_head[5],
-                  self._args_head[6], y)
-            self.latent_attractor = y
+        # y* = psi(x*) by this kernel (a first call that also compiles or loads it), so that
+        # x = x* gives y = y* bit for bit (then v is 0 up to the rounding of Log_y(y), ~1e-15,
+        # as on the training path)
+        self.latent_attractor = attractor.copy()
+        y = np.empty((1, self.ambient_dim))
+        self._kernel(attractor[None], np.empty_like(y), y)
+        self.latent_attractor = y[0].copy()
+
+    def _kernel(self, xs, out, ys):
+        return K.velocity_batch(xs, out, ys, *self._args_head, self.latent_attractor,
+                                *self._args_tail)
 
     def velocity(self, x: np.ndarray) -> np.ndarray:
         """Tangent velocities (N, n) at states x (N, n); float64 (float32 in, float32 out)."""
@@ -115,8 +116,7 @@ class FastField:
                              f"{self.manifold}, got {x_in.shape}")
         xs = np.ascontiguousarray(x_in, dtype=np.float64)
         out = np.empty_like(xs)
-        bad = K.velocity_batch(xs, out, *self._args_head, self.latent_attractor,
-                               *self._args_tail)
+        bad = self._kernel(xs, out, np.empty_like(xs))
         if bad >= 0:
             raise np.linalg.LinAlgError(f"state {bad}: the pullback matrix D psi is singular "
                                         "(psi is not a diffeomorphism there)")

@@ -23,13 +23,14 @@ import queue
 import threading
 from pathlib import Path
 
+import numpy as np
 import torch
 import zenoh
 
 import models
 from services.protocol import ErrorCode, ProtocolError, decode, decode_array, encode_array
 from services.protocol.keys import check_name
-from services.runtime import Service, payload_of, running, setup_logging
+from services.runtime import Service, payload_of, reply_error, reply_ok, running, setup_logging
 from services.skill_server.registry import SkillRegistry, _name_and_version, builtin_skills
 
 log = logging.getLogger("rsds.skill_server")
@@ -51,7 +52,8 @@ class SkillServer:
         self.registry = registry
         keys = service.keys
         self._models: queue.Queue[tuple[str, object] | None] = queue.Queue(maxsize=16)
-        service.serve(keys.velocity_any(), self._velocity)
+        self._velocity_worker = _VelocityWorker(self, service.session, keys.velocity_any())
+        service.on_close(self._velocity_worker.close)
         service.serve(keys.info_any(), self._info)
         service.serve(keys.skills(), self._skills)
         self._sub = service.session.declare_subscriber(keys.model_any(), self._on_model)
@@ -66,12 +68,11 @@ class SkillServer:
             service.on_close(sub.undeclare)
 
     # -- queries -------------------------------------------------------------------------
-    def _velocity(self, query: zenoh.Query) -> dict:
+    def parse_velocity(self, query: zenoh.Query):
+        """(hosted skill, validated states (N, n)) of a velocity query, or ProtocolError."""
         skill = self.registry.get(self.service.keys.name_at(str(query.key_expr), 1))
         msg = decode(payload_of(query), required=("x",))
-        x = skill.check_states(decode_array(msg["x"], "x"))
-        xdot = skill.velocity(x)
-        return {"skill": skill.name, "xdot": encode_array(xdot), "model_version": skill.version}
+        return skill, skill.check_states(decode_array(msg["x"], "x"))
 
     def _info(self, query: zenoh.Query) -> dict:
         skill = self.registry.get(self.service.keys.name_at(str(query.key_expr), 1))
@@ -170,6 +171,86 @@ class SkillServer:
     def _stop_loader(self) -> None:
         self._models.put(None)
         self._loader.join(2.0)
+
+
+MAX_COALESCE = 64  # queries answered by one model call when they queue up
+
+
+class _VelocityWorker:
+    """The velocity queryable, drained by its own thread.
+
+    Queries that queued up while the model was busy (several robots, a slow model, a loaded
+    machine) are answered together: one model call per skill over all their states, then one
+    reply each. A lone query goes straight through, so nothing is added to the usual path.
+    """
+
+    def __init__(self, server: "SkillServer", session: zenoh.Session, key: str):
+        self._server = server
+        self._queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(4096))
+        self._channel = self._queryable.handler
+        self._thread = threading.Thread(target=self._run, name="velocity", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                queries = [self._channel.recv()]
+                while len(queries) < MAX_COALESCE:
+                    query = self._channel.try_recv()
+                    if query is None:
+                        break
+                    queries.append(query)
+            except zenoh.ZError:  # the queryable was undeclared
+                return
+            self._answer(queries)
+
+    def _answer(self, queries: list) -> None:
+        groups: dict[int, tuple] = {}  # id(hosted skill) -> (skill, [(query, states)])
+        for query in queries:
+            try:
+                skill, x = self._server.parse_velocity(query)
+            except ProtocolError as exc:
+                _finish(query, error=(exc.code, exc.message))
+                continue
+            except Exception as exc:  # a bug must not kill the worker
+                log.exception("velocity query failed")
+                _finish(query, error=(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}"))
+                continue
+            groups.setdefault(id(skill), (skill, []))[1].append((query, x))
+        for skill, items in groups.values():
+            try:
+                xs = [x for _, x in items]
+                xdot = skill.velocity(xs[0] if len(xs) == 1 else np.concatenate(xs))
+            except Exception as exc:
+                log.exception("velocity of %s failed", skill.name)
+                for query, _ in items:
+                    _finish(query, error=(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}"))
+                continue
+            start = 0
+            for query, x in items:
+                part = xdot[start:start + len(x)]
+                start += len(x)
+                _finish(query, msg={"skill": skill.name, "xdot": encode_array(part), "model_version": skill.version})
+
+    def close(self) -> None:
+        try:
+            self._queryable.undeclare()
+        except Exception:
+            log.debug("undeclare failed", exc_info=True)
+        self._thread.join(2.0)
+
+
+def _finish(query: zenoh.Query, *, msg: dict | None = None, error: tuple | None = None) -> None:
+    """Reply (or reply an error) and drop the query, whatever happens."""
+    try:
+        if error is not None:
+            reply_error(query, *error)
+        else:
+            reply_ok(query, msg)
+    except Exception:  # the caller may have gone (timed out)
+        log.debug("could not reply to %s", query.key_expr, exc_info=True)
+    finally:
+        query.drop()
 
 
 def main(argv: list[str] | None = None) -> int:

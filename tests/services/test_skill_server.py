@@ -154,3 +154,36 @@ def test_killed_server_is_unavailable_and_a_restart_serves_again(processes, zeno
                 assert time.monotonic() < deadline
                 time.sleep(0.1)
         np.testing.assert_allclose(after, before)
+
+
+def test_concurrent_queries_each_get_their_own_answer(server):
+    """Queries sent at once queue up and are answered together (one model call per skill):
+    each reply must still be the velocity at its own state."""
+    import threading
+
+    from services.protocol import decode, decode_array, encode, encode_array
+
+    client, _ = server
+    rng = np.random.default_rng(1)
+    x = np.hstack([GOAL[:3] + rng.uniform(-0.3, 0.3, (200, 3)), rng.normal(size=(200, 4))])
+    x[:, 3:] /= np.linalg.norm(x[:, 3:], axis=1, keepdims=True)
+    expected = client.velocity("geodesic", x)
+    answers: dict[int, np.ndarray] = {}
+    done = threading.Event()
+    lock = threading.Lock()
+
+    def on_reply(i):
+        def cb(reply):
+            with lock:
+                answers[i] = decode_array(decode(reply.ok.payload.to_bytes())["xdot"]) if reply.ok else None
+                if len(answers) == len(x):
+                    done.set()
+        return cb
+
+    key = client.keys.velocity("geodesic")
+    for i in range(len(x)):
+        client.session.get(key, handler=on_reply(i), payload=encode({"x": encode_array(x[i:i + 1])}), timeout=10.0)
+    assert done.wait(30), f"{len(answers)} of {len(x)} answered"
+    for i in range(len(x)):
+        assert answers[i] is not None, f"query {i} got an error"
+        np.testing.assert_allclose(answers[i][0], expected[i], rtol=1e-12, atol=1e-15)
