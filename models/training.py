@@ -208,7 +208,7 @@ def _train(demos, manifold, method, epochs, lr, lr_decay_epoch, lr_decay, width,
     model.eval()
     meta: dict[str, Any] = {
         "method": method,
-        "version": LIBRARY_VERSION,
+        "library_version": LIBRARY_VERSION,  # "version" is the skill version (set by the model store)
         "manifold": str(manifold),
         "epochs": epochs,
         "epochs_run": len(history),

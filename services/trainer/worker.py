@@ -90,8 +90,6 @@ def run(folder: Path) -> int:
               if k in TRAIN_KWARGS and (v is not None or k == "samples_per_demo")}
     model = models.train(demos, manifold, progress=False, callback=callback, validation=validation, **kwargs)
     meta = model.metadata
-    if "version" in meta:  # the library's version; "version" is the model version in the store
-        meta["library_version"] = meta.pop("version")
     meta.update({"skill": spec["skill"], "job": spec["job"], "settings": settings})
     _write(folder / MODEL_FILE, model)
     emit({"event": "trained", "model": MODEL_FILE, "elapsed": time.monotonic() - t0})
