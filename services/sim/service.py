@@ -47,6 +47,7 @@ STATE_PERIOD = 0.01  # s: state at 100 Hz
 FEEDBACK_PERIOD = 0.05  # s: feedback at 20 Hz
 MAX_EXECUTION_TIMEOUT = 600.0  # s
 RECORD_STRIDE = 10  # records travel at 100 Hz
+MAX_KEPT_GOALS = 100  # ended goals whose results stay queryable
 
 
 def _vector(msg: dict, field_: str, n: int, default=None) -> np.ndarray:
@@ -164,6 +165,8 @@ class SimService:
                 self._finish(old)
             self._goals[gid] = new
             self._active = new
+            while len(self._goals) > MAX_KEPT_GOALS:  # forget the oldest ended goals
+                self._goals.pop(next(iter(self._goals)))
 
         try:
             self._call(start)
