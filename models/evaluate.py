@@ -7,9 +7,16 @@ distance to the attractor is below ``tol`` at the end.
 
 Why a fixed horizon means something: away from the goal the speed is bounded below,
 |xdot| >= speed * exp(-kappa_max) * tanh(r / goal_radius) (the RBF's kappa is bounded), so a
-trajectory cannot stall; the defaults give a horizon T = dt * steps of ``horizon_lengths``
-times the time that the far-field speed needs for half a great circle (pi), and a tolerance
-of twice the goal radius (inside it the speed drops smoothly to 0).
+trajectory cannot stall; the default horizon T is ``horizon_lengths`` (4) times the time the
+far-field speed needs for half a great circle (pi), and the tolerance is twice the goal radius
+(inside it the speed drops smoothly to 0).
+
+Why the default step depends on the model: near the attractor the field is linear,
+xdot ~ -(k(x*) / goal_radius) |J d| d / |d| (d = x - x*, J = D psi(x*)), so Euler is monotone
+for dt <= 1 / lam and oscillates into a 2-cycle for dt > 2 / lam, with
+lam = k(x*) |J|_2 / goal_radius (``goal_rate``).  The default dt is min(T / 400, 1 / lam).
+A fixed dt that is too large for a trained model's goal region makes a converging model
+"fail" by chattering around the goal at ~ dt * k(x*).
 """
 
 from __future__ import annotations
@@ -48,11 +55,26 @@ def rollout(model, x0, dt: float, steps: int, num_threads: int | None = 1) -> to
     return torch.stack(out)
 
 
-def default_schedule(model, horizon_lengths: float = 4.0, steps: int = 400):
+def goal_rate(model) -> float:
+    """lam = k(x*) |D psi(x*)|_2 / goal_radius: the fastest linearised rate at the attractor."""
+    with torch.no_grad():
+        att = model.attractor.unsqueeze(0)
+        k = model.magnitude(att)[0].item()
+        if model.eta is None:
+            sigma = 1.0
+        else:
+            y, ex, jex = model.psi_with_frame(att)
+            fy = model.flow_manifold.tangent_basis(y)
+            sigma = torch.linalg.matrix_norm(fy @ jex.transpose(-1, -2), ord=2)[0].item()
+    return k * sigma / model.hyper["goal_radius"]
+
+
+def default_schedule(model, horizon_lengths: float = 4.0, min_steps: int = 400):
     """(dt, steps, tol) used by ``success_rate`` when not given (see the module docstring)."""
     hp = model.hyper
     horizon = horizon_lengths * math.pi / hp["speed"]
-    return horizon / steps, steps, 2.0 * hp["goal_radius"]
+    dt = min(horizon / min_steps, 1.0 / goal_rate(model))
+    return dt, int(math.ceil(horizon / dt)), 2.0 * hp["goal_radius"]
 
 
 def success_rate(model, n_starts: int = 1000, seed: int = 0, dt: float | None = None,

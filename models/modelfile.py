@@ -181,6 +181,12 @@ def model_from_bytes(data: bytes):
     weights = doc["weights"]
     if not isinstance(weights, dict):
         raise ModelFileError("weights must be a map")
+    if "attractor" in weights:  # files written before the attractor left the state dict
+        weights = dict(weights)
+        dup = _decode_array(weights.pop("attractor"), "weights['attractor']",
+                            (manifold.ambient_dim,), dtype_name)
+        if not torch.equal(dup, attractor):
+            raise ModelFileError("weights['attractor'] differs from the attractor")
     if set(weights) != set(expected):
         missing, extra = set(expected) - set(weights), set(weights) - set(expected)
         raise ModelFileError(f"weights do not match a {kind} model with these hyper-parameters"

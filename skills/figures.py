@@ -155,11 +155,13 @@ def plot_stability(axes, paths: np.ndarray, success: np.ndarray, *, title: str =
     for ax, view in zip(axes, (View(60.0, -90.0), View(-60.0, 90.0))):
         _sphere_disk(ax, view)
         lines = _masked_lines(view, paths[:, idx])
-        for ok, color, z in ((True, "tab:green", 1), (False, "tab:red", 2)):
+        # failures on top and bolder: a few red curves must not hide under 1000 green ones
+        for ok, color, lw, alpha, z in ((True, "tab:green", 0.5, 0.45, 1),
+                                        (False, "red", 1.0, 0.95, 2)):
             sel = lines[success[idx] == ok]
             if len(sel):
-                ax.add_collection(LineCollection(list(sel), colors=color, linewidths=0.5,
-                                                 alpha=0.6, zorder=z))
+                ax.add_collection(LineCollection(list(sel), colors=color, linewidths=lw,
+                                                 alpha=alpha, zorder=z))
         gxy, gvis = view.project(np.array([0.0, 0.0, 1.0]))
         if gvis:
             ax.plot(*gxy, marker="*", color="gold", ms=10, mec="k", zorder=5)

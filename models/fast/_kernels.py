@@ -1,9 +1,10 @@
 """Numba kernels: the training path's velocity maths, one state at a time, no autograd.
 
-Every function here mirrors one torch function (named in its docstring) operation for
-operation, on one state: the same charts, steps, series/closed-form branches and thresholds,
-so the result agrees with the torch path to float64 rounding (amplified only by the
-conditioning of the pullback solve).
+Every function here mirrors one torch function (named in its docstring) on one state: the
+same charts, steps, series/closed-form branches and thresholds, so the result agrees with the
+torch path to float64 rounding (amplified only by the conditioning of the pullback solve).
+Two deliberate differences, both at the rounding level: the MLP's dot products may be
+reassociated (vectorised), and its tanh is computed from one exp (``tanh`` below).
 
 A manifold is a *layout*: per factor its type (``EUCLID`` or ``SPHERE``), first ambient
 coordinate, number of coordinates and intrinsic dimension.  A frame is a (k, n) array of k
@@ -283,6 +284,19 @@ def chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, xi, dc, dw, dxi, cach
             xi[i] = p * xi[i] + aa * (q * w[i] + c[i])
 
 
+@njit(cache=True)
+def tanh(x):
+    """tanh by one exp (libm's tanh costs ~2.5 exps): 1 - 2 / (exp(2x) + 1), odd-symmetric.
+    Its absolute error is < 3e-16 everywhere (relative error grows only for |x| << 1, where
+    the activations enter the next layer additively, so the velocity is unaffected)."""
+    ax = abs(x)
+    if ax > 19.0:  # tanh = 1 to float64 precision
+        t = 1.0
+    else:
+        t = 1.0 - 2.0 / (math.exp(2.0 * ax) + 1.0)
+    return t if x >= 0 else -t
+
+
 # --- eta: the tanh MLP with its analytic Jacobian (flow.mlp_jvp) ---------------------------------
 @njit(cache=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
 def mlp_jvp(w_in, b_in, w_hid, b_hid, w_out, b_out, z, t, dz, e, de, h, h2, dh, dh2, g):
@@ -304,7 +318,7 @@ def mlp_jvp(w_in, b_in, w_hid, b_hid, w_out, b_out, z, t, dz, e, de, h, h2, dh, 
             dh[k, o] = acc
     for layer in range(w_hid.shape[0]):
         for o in range(width):
-            a = math.tanh(h[o])
+            a = tanh(h[o])
             h2[o] = a
             g[o] = 1.0 - a * a
         for k in range(kd):
@@ -321,7 +335,7 @@ def mlp_jvp(w_in, b_in, w_hid, b_hid, w_out, b_out, z, t, dz, e, de, h, h2, dh, 
                     acc += dh2[k, i] * w_hid[layer, o, i]
                 dh[k, o] = acc
     for o in range(width):
-        a = math.tanh(h[o])
+        a = tanh(h[o])
         h2[o] = a
         g[o] = 1.0 - a * a
     for k in range(kd):

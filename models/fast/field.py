@@ -118,8 +118,9 @@ class FastField:
         out = np.empty_like(xs)
         bad = self._kernel(xs, out, np.empty_like(xs))
         if bad >= 0:
-            raise np.linalg.LinAlgError(f"state {bad}: the pullback matrix D psi is singular "
-                                        "(psi is not a diffeomorphism there)")
+            raise np.linalg.LinAlgError(f"state {bad}: the pullback matrix D psi is singular or "
+                                        "not finite (a non-finite state, or psi is not a "
+                                        "diffeomorphism there)")
         return out.astype(np.float32) if x_in.dtype == np.float32 else out
 
     __call__ = velocity

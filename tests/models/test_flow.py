@@ -144,9 +144,9 @@ def test_frames_equal_autograd_jvp(name):
 def test_gradcheck_through_one_chart(name):
     """Reverse-mode gradients through one chart (values and frames) against finite differences,
     with respect to the start point and a weight matrix."""
-    model = _model(name, 0, steps_per_chart=3)
+    model = _model(name, 0, steps_per_chart=3, width=6)  # small: gradcheck is O(#inputs)
     m = model.manifold
-    x = _starts(model, 3, 0).requires_grad_(True)
+    x = _starts(model, 2, 0).requires_grad_(True)
     w0 = model.eta.weights[1].detach().clone().requires_grad_(True)
     bs = [b.detach() for b in model.eta.biases]
     ws = [w.detach() for w in model.eta.weights]

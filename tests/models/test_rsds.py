@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from models import RSDS, EuclideanFlow, rollout, success_rate, train
+from models.evaluate import goal_rate
 from models.manifolds import Euclidean, Product, Sphere
 
 R3S3 = Product(Euclidean(3), Sphere(3))
@@ -113,9 +114,15 @@ def test_lyapunov_decreases_along_rollouts_of_untrained_rsds(name):
 
 
 def test_trained_model_converges_from_all_uniform_starts(trained_gshape):
-    """100% of 1000 uniform starts on S^2 reach the attractor (a few hundred epochs only)."""
+    """100% of 1000 uniform starts on S^2 reach the attractor (a few hundred epochs only).
+
+    Step: Euler converges at the goal for dt * lam < 2 (lam = goal_rate, the linearised rate
+    at the attractor); dt = 1.5 / lam.  Horizon: 2 pi / speed, a full great circle at the
+    far-field speed.  Tolerance 0.05 rad (one goal radius)."""
     model = trained_gshape
-    rate, x0, d = success_rate(model, n_starts=1000, seed=0, dt=0.15, steps=100,
+    dt = 1.5 / goal_rate(model)
+    steps = math.ceil(2 * math.pi / model.hyper["speed"] / dt)
+    rate, x0, d = success_rate(model, n_starts=1000, seed=0, dt=dt, steps=steps,
                                tol=0.05, return_final=True)
     assert rate == 1.0, f"{rate:.3f}; worst final distance {d.max():.3g}"
     assert model.metadata["validation_velocity_mse"] < 0.1

@@ -1,0 +1,171 @@
+"""Velocity-query compute: the fast path (models.fast) against the training path; one JSON.
+
+    .venv/bin/python bench/bench_inference.py [--single-repeats 3000] [--torch-repeats 30]
+                                              [--no-cold-compile] [--torch-threads 1]
+
+Models: RSDS on S^2 (width 32) and on R^3 x S^3 (width 16), the default chart method
+(4 charts x 8 Euler steps, 3 hidden tanh layers, 20 RBF centres), weights of trained scale.
+  single_state   one state per call, compute only (no transport): median and p90 of the wall
+                 time per call, over states cycled from a pool; fast path vs
+                 ``model.velocity`` under ``torch.no_grad`` with torch.set_num_threads(1).
+  throughput     states per second for batches of N = 1, 100, 10,000 (median over repeats),
+                 from the wall time and from the thread's CPU time (the machine is shared:
+                 wall time includes time lost to other processes, CPU time does not).
+  compile        numba kernel: load from the on-disk cache in this process, and (unless
+                 --no-cold-compile) a cold compile in a subprocess with an empty cache dir.
+Both paths are single-threaded unless --torch-threads says otherwise for the training path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from models import RSDS  # noqa: E402
+from models.fast import compile_field  # noqa: E402
+from models.manifolds import Euclidean, Product, Sphere  # noqa: E402
+
+CASES = {
+    "S2_w32": (Sphere(2), [0.0, 0.6, 0.8], 32),
+    "R3xS3_w16": (Product(Euclidean(3), Sphere(3)), [0.3, -0.2, 0.5, 0.0, 0.0, 0.6, 0.8], 16),
+}
+BATCH_SIZES = (1, 100, 10_000)
+
+
+def trained_looking(model: RSDS, seed: int) -> RSDS:
+    """Weights of trained scale: MLP x 3 (so the spectral cap is active), RBF centres spread
+    around the attractor, widths ~0.5, weights of either sign (as tests/models/test_fast.py)."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in [*model.eta.weights, *model.eta.biases]:
+            p.mul_(3.0)
+        mag = model.magnitude
+        k = mag.centers.shape[0]
+        mag.centers.copy_(model.manifold.random_uniform(k, generator=gen, center=model.attractor,
+                                                        radius=0.8))
+        mag.log_sigma.copy_(math.log(0.5) + 0.3 * torch.randn(k, generator=gen,
+                                                              dtype=torch.float64))
+        mag.weights.copy_(1.5 * torch.randn(k, generator=gen, dtype=torch.float64))
+    return model
+
+
+def stats_us(seconds: list[float]) -> dict:
+    a = np.asarray(seconds) * 1e6
+    return {"median_us": round(float(np.median(a)), 2), "p90_us": round(float(np.percentile(a, 90)), 2),
+            "min_us": round(float(a.min()), 2), "calls": len(a)}
+
+
+def time_calls(fn, args_list: list, repeats: int) -> list[float]:
+    out = []
+    for r in range(repeats):
+        a = args_list[r % len(args_list)]
+        t = time.perf_counter()
+        fn(a)
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def throughput(fn, x, repeats: int) -> dict:
+    walls, cpus = [], []
+    for _ in range(repeats):
+        c, t = time.thread_time(), time.perf_counter()
+        fn(x)
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.thread_time() - c)
+    n = x.shape[0]
+    return {"states_per_s_wall": round(n / float(np.median(walls)), 1),
+            "states_per_s_cpu": round(n / max(float(np.median(cpus)), 1e-9), 1),
+            "repeats": repeats}
+
+
+def cold_compile_seconds() -> dict:
+    """compile_field + first query in a fresh interpreter with an empty numba cache."""
+    code = ("import time; t=time.perf_counter(); c=time.process_time()\n"
+            "from models import RSDS; from models.manifolds import Sphere\n"
+            "from models.fast import compile_field\n"
+            "t1=time.perf_counter(); c1=time.process_time()\n"
+            "f=compile_field(RSDS(Sphere(2),[0,0,1.],{'width':4}))\n"
+            "import json; print(json.dumps({'wall_s': time.perf_counter()-t1,"
+            " 'cpu_s': time.process_time()-c1}))")
+    with tempfile.TemporaryDirectory(prefix="rsds-numba-") as tmp:
+        env = dict(os.environ, NUMBA_CACHE_DIR=tmp, PYTHONPATH=str(REPO))
+        res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, check=True, cwd=REPO)
+    r = json.loads(res.stdout.strip().splitlines()[-1])
+    return {k: round(v, 2) for k, v in r.items()}
+
+
+def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int) -> dict:
+    torch.set_num_threads(torch_threads)
+    result: dict = {"benchmark": "inference_compute", "machine": {
+        "cpus": os.cpu_count(), "loadavg_start": [round(v, 2) for v in os.getloadavg()],
+        "python": platform.python_version(), "torch": torch.__version__,
+        "numpy": np.__version__, "numba": __import__("numba").__version__,
+        "torch_threads": torch.get_num_threads(), "fast_path_threads": 1}}
+    single, thr, load = {}, {}, {}
+    for name, (manifold, attractor, width) in CASES.items():
+        model = trained_looking(RSDS(manifold, attractor, {"width": width}, seed=1), seed=2)
+        t = time.perf_counter()
+        fast = compile_field(model)
+        load[name] = round(time.perf_counter() - t, 3)
+        gen = torch.Generator().manual_seed(3)
+        pool = manifold.random_uniform(10_000, generator=gen, center=model.attractor).numpy()
+        singles = [pool[i:i + 1].copy() for i in range(200)]
+        singles_t = [torch.from_numpy(s) for s in singles]
+
+        def slow(x):
+            with torch.no_grad():
+                return model.velocity(x)
+
+        # agreement on the pool (a check that the benchmark times the same maths)
+        err = float(np.abs(fast.velocity(pool[:2000]) - slow(torch.from_numpy(pool[:2000]))
+                           .numpy()).max())
+        time_calls(fast.velocity, singles, 200)  # warm-up
+        f = stats_us(time_calls(fast.velocity, singles, single_repeats))
+        s = stats_us(time_calls(slow, singles_t, torch_repeats))
+        single[name] = {"fast": f, "training_path": s,
+                        "speedup_median": round(s["median_us"] / f["median_us"], 1),
+                        "max_abs_diff_2000_states": err}
+        thr[name] = {}
+        for n in BATCH_SIZES:
+            xb = pool[:n]
+            reps_fast = max(3, min(1000, 20_000 // n))
+            reps_slow = max(2, min(torch_repeats, 200 // n))
+            xt = torch.from_numpy(xb)
+            thr[name][f"N={n}"] = {"fast": throughput(fast.velocity, xb, reps_fast),
+                                   "training_path": throughput(slow, xt, reps_slow)}
+            thr[name][f"N={n}"]["speedup_cpu"] = round(
+                thr[name][f"N={n}"]["fast"]["states_per_s_cpu"]
+                / thr[name][f"N={n}"]["training_path"]["states_per_s_cpu"], 1)
+    result["single_state"] = single
+    result["throughput"] = thr
+    result["compile"] = {"load_from_cache_s": load}
+    if cold:
+        result["compile"]["cold_compile"] = cold_compile_seconds()
+    result["machine"]["loadavg_end"] = [round(v, 2) for v in os.getloadavg()]
+    return result
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--single-repeats", type=int, default=3000)
+    p.add_argument("--torch-repeats", type=int, default=30)
+    p.add_argument("--no-cold-compile", action="store_true")
+    p.add_argument("--torch-threads", type=int, default=1)
+    a = p.parse_args()
+    print(json.dumps(main(a.single_repeats, a.torch_repeats, not a.no_cold_compile,
+                          a.torch_threads), indent=2))
