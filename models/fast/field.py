@@ -11,6 +11,10 @@ again after training.
 
 from __future__ import annotations
 
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import torch
 
@@ -19,6 +23,18 @@ from ..rsds import RSDS, EuclideanFlow
 from . import _kernels as K
 
 _SOLVERS = {"euler": False, "rk4": True}
+_MIN_CHUNK = 64  # states per thread below which splitting a batch does not pay
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool() -> ThreadPoolExecutor:
+    """One process-wide pool of os.cpu_count() threads, created on first use."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(os.cpu_count() or 1, thread_name_prefix="rsds-fast")
+        return _POOL
 
 
 def _factors(manifold: Manifold) -> list[Manifold]:
@@ -108,15 +124,29 @@ class FastField:
         return K.velocity_batch(xs, out, ys, *self._args_head, self.latent_attractor,
                                 *self._args_tail)
 
-    def velocity(self, x: np.ndarray) -> np.ndarray:
-        """Tangent velocities (N, n) at states x (N, n); float64 (float32 in, float32 out)."""
+    def velocity(self, x: np.ndarray, threads: int = 1) -> np.ndarray:
+        """Tangent velocities (N, n) at states x (N, n); float64 (float32 in, float32 out).
+
+        ``threads`` > 1 splits a large batch (>= 64 states a thread, at most one thread a core)
+        over a process-wide pool (the kernel releases the GIL); same result bit for bit."""
         x_in = np.asarray(x)
         if x_in.ndim != 2 or x_in.shape[1] != self.ambient_dim:
             raise ValueError(f"expected states of shape (N, {self.ambient_dim}) on "
                              f"{self.manifold}, got {x_in.shape}")
         xs = np.ascontiguousarray(x_in, dtype=np.float64)
         out = np.empty_like(xs)
-        bad = self._kernel(xs, out, np.empty_like(xs))
+        ys = np.empty_like(xs)
+        n = xs.shape[0]
+        chunks = max(1, min(int(threads), n // _MIN_CHUNK, os.cpu_count() or 1))
+        if chunks == 1:
+            bad = self._kernel(xs, out, ys)
+        else:
+            edges = np.linspace(0, n, chunks + 1).astype(int)
+            parts = list(zip(edges[:-1], edges[1:]))
+            futures = [_pool().submit(self._kernel, xs[a:b], out[a:b], ys[a:b])
+                       for a, b in parts]
+            bads = [f.result() for f in futures]
+            bad = next((a + r for (a, _), r in zip(parts, bads) if r >= 0), -1)
         if bad >= 0:
             raise np.linalg.LinAlgError(f"state {bad}: the pullback matrix D psi is singular or "
                                         "not finite (a non-finite state, or psi is not a "

@@ -149,6 +149,8 @@ def test_input_handling():
     v32 = fast.velocity(x.astype(np.float32))
     assert v32.dtype == np.float32
     assert fast.velocity(x[:0]).shape == (0, 3)
+    big = states(S2, model.attractor, seed=19, n_uniform=1000)
+    assert np.array_equal(fast.velocity(big, threads=2), fast.velocity(big))
     with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
         fast.velocity(x[:, :2])
     with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
