@@ -13,7 +13,9 @@ Models: RSDS on S^2 (width 32) and on R^3 x S^3 (width 16), the default chart me
                  wall time includes time lost to other processes, CPU time does not).
   compile        numba kernel: load from the on-disk cache in this process, and (unless
                  --no-cold-compile) a cold compile in a subprocess with an empty cache dir.
-Both paths are single-threaded unless --torch-threads says otherwise for the training path.
+Both paths are single-threaded unless --torch-threads says otherwise for the training path;
+at N = 10,000 the fast path is also timed with ``velocity(x, threads=2)`` ("fast_threads2",
+wall time only: the work runs on pool threads).
 """
 
 from __future__ import annotations
@@ -79,7 +81,7 @@ def time_calls(fn, args_list: list, repeats: int) -> list[float]:
     return out
 
 
-def throughput(fn, x, repeats: int) -> dict:
+def throughput(fn, x, repeats: int, cpu: bool = True) -> dict:
     walls, cpus = [], []
     for _ in range(repeats):
         c, t = time.thread_time(), time.perf_counter()
@@ -87,9 +89,10 @@ def throughput(fn, x, repeats: int) -> dict:
         walls.append(time.perf_counter() - t)
         cpus.append(time.thread_time() - c)
     n = x.shape[0]
-    return {"states_per_s_wall": round(n / float(np.median(walls)), 1),
-            "states_per_s_cpu": round(n / max(float(np.median(cpus)), 1e-9), 1),
-            "repeats": repeats}
+    out = {"states_per_s_wall": round(n / float(np.median(walls)), 1), "repeats": repeats}
+    if cpu:
+        out["states_per_s_cpu"] = round(n / max(float(np.median(cpus)), 1e-9), 1)
+    return out
 
 
 def cold_compile_seconds() -> dict:
@@ -148,6 +151,9 @@ def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int
             xt = torch.from_numpy(xb)
             thr[name][f"N={n}"] = {"fast": throughput(fast.velocity, xb, reps_fast),
                                    "training_path": throughput(slow, xt, reps_slow)}
+            if n == BATCH_SIZES[-1] and (os.cpu_count() or 1) > 1:
+                thr[name][f"N={n}"]["fast_threads2"] = throughput(
+                    lambda a: fast.velocity(a, threads=2), xb, reps_fast, cpu=False)
             thr[name][f"N={n}"]["speedup_cpu"] = round(
                 thr[name][f"N={n}"]["fast"]["states_per_s_cpu"]
                 / thr[name][f"N={n}"]["training_path"]["states_per_s_cpu"], 1)

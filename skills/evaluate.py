@@ -101,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which seeds get field and stability pictures (default first-seed: seed 0 only)")
     p.add_argument("--resume", action="store_true",
                    help="keep the rows already in DIR/results.csv and skip their units")
+    p.add_argument("--summarize", action="store_true",
+                   help="train nothing: rewrite DIR/results.md and DIR/fig_metrics.png from "
+                        "DIR/results.csv (e.g. after concatenating the rows of split runs)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
     parser.lasa_parser = p  # for errors found after parsing (shape names)
     return parser
@@ -364,9 +367,12 @@ def write_summary(out: Path, rows: list[dict], args, wall_s: float) -> None:
     from .figures import plot_metrics
 
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    in_rows = {k: sorted({r[k] for r in rows}) for k in ("epochs", "subsample", "radius")}
     text = ["# LASA on S²: RSDS vs EuclideanFlow", "",
             f"Command: `rsds eval {' '.join(args.argv)}`  ", f"Wall time: {wall_s:.0f} s  ",
-            f"Settings: `{json.dumps(settings, sort_keys=True)}`", "", results_table(rows)]
+            f"Settings of the rows: `{json.dumps(in_rows)}`  ",
+            f"Settings of this command: `{json.dumps(settings, sort_keys=True)}`", "",
+            results_table(rows)]
     (out / "results.md").write_text("\n".join(text))
     plot_metrics(rows, out / "fig_metrics.png")
 
@@ -379,6 +385,14 @@ def main(argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "models").mkdir(exist_ok=True)
     csv_path = out / "results.csv"
+    if args.summarize:
+        rows = read_rows(csv_path)
+        if not rows:
+            print(f"rsds eval lasa: no rows in {csv_path}", file=sys.stderr)
+            return 1
+        write_summary(out, rows, args, 0.0)
+        print(results_table(rows))
+        return 0
     done = set()
     if args.resume:
         done = {(r["shape"], int(r["seed"])) for r in read_rows(csv_path)}
