@@ -8,5 +8,5 @@ COPY skills ./skills
 COPY sim ./sim
 COPY services ./services
 COPY clients ./clients
-RUN pip install --no-cache-dir .
+RUN pip install --no-cache-dir . && python -m models.fast
 CMD ["rsds", "--help"]

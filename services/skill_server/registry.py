@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 import models
+from models.fast import FastField, compile_field
 from models.manifolds import Product, Euclidean, Sphere
 from services.protocol import MAX_BATCH, ErrorCode, ProtocolError
 from services.protocol.keys import check_name
@@ -58,12 +59,18 @@ class HostedSkill:
     attractor: np.ndarray = field(repr=False)
     ambient_dim: int = 0
     unit_slices: tuple[slice, ...] | None = field(default=None, repr=False)
+    fast: FastField | None = field(default=None, repr=False, compare=False)  # serve-time kernel
 
     @classmethod
     def of(cls, name: str, model, version: int, source: str) -> "HostedSkill":
         attractor = model.attractor.detach().cpu().numpy().astype(np.float64)
+        try:
+            fast = compile_field(model)  # the same maths without autograd (models/fast)
+        except ValueError as exc:  # a model the fast path does not know: serve it with torch
+            log.warning("skill %r v%s: no fast path (%s); serving with the torch path", name, version, exc)
+            fast = None
         return cls(name, model, int(version), source, attractor, int(model.manifold.ambient_dim),
-                   _unit_slices(model.manifold.spec()))
+                   _unit_slices(model.manifold.spec()), fast)
 
     def check_states(self, x: np.ndarray) -> np.ndarray:
         """Validate a batch of states at the boundary; return it as (N, n) float64."""
@@ -113,6 +120,8 @@ class HostedSkill:
 
     def velocity(self, x: np.ndarray) -> np.ndarray:
         """Velocities (N, n) at validated states (N, n)."""
+        if self.fast is not None:
+            return self.fast.velocity(x)
         with torch.no_grad():
             return self.model.velocity(torch.from_numpy(x)).numpy()
 

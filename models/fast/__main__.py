@@ -1,0 +1,23 @@
+"""``python -m models.fast``: compile the fast-path kernels into numba's disk cache.
+
+Run once per environment (``make install`` and the Dockerfile do), so that a service's first
+model load takes a fraction of a second instead of the ~20 s of a cold compile.
+"""
+
+import time
+
+import numpy as np
+
+from models import RSDS, EuclideanFlow
+from models.fast import compile_field
+from models.manifolds import Euclidean, Product, Sphere
+
+t0 = time.perf_counter()
+pose = Product(Euclidean(3), Sphere(3))
+for model in (RSDS(Sphere(2), [0.0, 0.0, 1.0], {"width": 4}),
+              RSDS(pose, [0.5, 0, 0.4, 1, 0, 0, 0], {"width": 4, "solver": "rk4"}),
+              RSDS.geodesic(pose, [0.5, 0, 0.4, 1, 0, 0, 0]),
+              EuclideanFlow(Sphere(2), [0.0, 0.0, 1.0], {"width": 4}, projected=True)):
+    x = model.attractor.numpy()[None, :] + 0.0
+    compile_field(model).velocity(np.ascontiguousarray(x))
+print(f"fast-path kernels ready ({time.perf_counter() - t0:.1f} s)")
