@@ -169,7 +169,10 @@ def inverse_exact(m: Manifold, eta: EtaFn, y: torch.Tensor, *, n_charts: int,
     (b) move the centre to the recovered start, c <- Exp_c(w_0), until w_0 = 0, i.e. the chart
         really starts at its centre.  (b) only corrects the O(h^2)-per-step dependence of the
         Euler steps on the centre, so it contracts fast; both loops raise on failure.
+    Runs without gradients (an evaluation tool, not part of training).
     """
+    if y.shape[0] == 0:
+        return y.detach().clone()
     inc_fn = get_solver(solver)
     if tol is None:
         tol = 1e-12 if y.dtype == torch.float64 else 1e-5
