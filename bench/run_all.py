@@ -1,0 +1,51 @@
+"""``make bench``: every benchmark in turn, one JSON object per line, keyed by benchmark.
+
+    .venv/bin/python bench/run_all.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+BENCHES = {
+    "inference": ["bench_inference.py"],
+    "zenoh_rtt_geodesic": ["bench_zenoh_rtt.py", "--skill", "geodesic"],
+    "zenoh_rtt_grasp": ["bench_zenoh_rtt.py", "--skill", "grasp"],
+    "sim_loop": ["bench_sim_loop.py"],
+    "lockstep_zenoh_grasp": ["bench_lockstep_zenoh.py", "--skill", "grasp"],
+    "training": ["bench_training.py"],
+}
+QUICK = {"zenoh_rtt_geodesic": ["--seconds", "2"], "zenoh_rtt_grasp": ["--seconds", "2"],
+         "lockstep_zenoh_grasp": ["--ticks", "1000", "--repeats", "1"]}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="shorter runs (a smoke test of the benchmarks)")
+    parser.add_argument("--only", nargs="*", choices=sorted(BENCHES), help="a subset")
+    args = parser.parse_args(argv)
+    failed = 0
+    for name in args.only or BENCHES:
+        script, *rest = BENCHES[name]
+        if not (HERE / script).exists():
+            continue
+        cmd = [sys.executable, str(HERE / script), *rest, *(QUICK.get(name, []) if args.quick else [])]
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        try:
+            start = out.stdout.index("{")
+            result = json.loads(out.stdout[start:])
+        except ValueError:
+            result = {"error": (out.stderr or out.stdout)[-2000:], "returncode": out.returncode}
+            failed += 1
+        print(json.dumps({name: result}), flush=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
