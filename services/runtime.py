@@ -109,19 +109,30 @@ class Service:
 
     def __enter__(self) -> "Service":
         self.session = zenoh.open(self._conf)
-        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name, self.instance))
+        self._token = None
         return self
 
+    def announce(self) -> None:
+        """Declare the liveliness token: call once every queryable is declared, so that a peer
+        that sees the token finds the service answering (``wait`` does it if not yet done)."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.name, self.instance))
+            log.info("%s %s ready", self.name, self.instance)
+
     def __exit__(self, *exc) -> None:
+        # Closers first (they may publish final statuses, e.g. jobs failed by a shutdown),
+        # then the token, so that peers hear the last word before the service disappears.
         for close in reversed(self._closers):
             try:
                 close()
             except Exception:
                 log.debug("close failed", exc_info=True)
-        try:
-            self._token.undeclare()
-        finally:
-            self.session.close()
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                log.debug("token undeclare failed", exc_info=True)
+        self.session.close()
 
     def serve(self, key: str, handler: Handler, *, complete: bool = False) -> QueryWorker:
         worker = QueryWorker(self.session, key, handler, complete=complete)
@@ -137,6 +148,7 @@ class Service:
             signal.signal(sig, lambda *_: self.stop_event.set())
 
     def wait(self) -> None:
+        self.announce()
         while not self.stop_event.wait(0.5):
             pass
 

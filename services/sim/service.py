@@ -338,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
         node = SimService(service, robot_id=args.robot, clock=sim.Clock(args.clock),
                           query_period=args.query_period, gui=args.gui)
         service.on_close(node.close)
+        service.announce()
         node.run(service.stop_event)
     return 0
 
