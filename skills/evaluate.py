@@ -101,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which seeds get field and stability pictures (default first-seed: seed 0 only)")
     p.add_argument("--resume", action="store_true",
                    help="keep the rows already in DIR/results.csv and skip their units")
+    p.add_argument("--reuse-models", action="store_true",
+                   help="evaluate DIR/models/<shape>_<method>_s<seed>.rsds where it exists "
+                        "instead of training (train_time_s then comes from its metadata)")
     p.add_argument("--summarize", action="store_true",
                    help="train nothing: rewrite DIR/results.md and DIR/fig_metrics.png from "
                         "DIR/results.csv (e.g. after concatenating the rows of split runs)")
@@ -222,11 +225,16 @@ def run_unit(task: dict) -> list[dict]:
     rows, figure_data = [], {}
     for method in args.methods:
         base = method if args.train_projected else TRAINED[method]
+        saved = out / "models" / f"{shape}_{base}_s{seed}.rsds"
+        if base not in trained and getattr(args, "reuse_models", False) and saved.exists():
+            from models import load_model
+
+            model = load_model(saved)
+            trained[base] = (model, float(model.metadata.get("train_time_s", float("nan"))))
         if base not in trained:
             try:
                 trained[base] = _train(skill, base, args, seed, progress=task["progress"])
-                _library().save_model(trained[base][0],
-                                      out / "models" / f"{shape}_{base}_s{seed}.rsds")
+                _library().save_model(trained[base][0], saved)
             except (RuntimeError, ValueError) as exc:  # e.g. a non-invertible chart step
                 trained[base] = (None, str(exc))
         model, train_time = trained[base]

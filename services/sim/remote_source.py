@@ -1,12 +1,13 @@
 """A `sim.VelocitySource` that asks the skill server over Zenoh.
 
-`submit` sends a query and returns at once; the reply arrives on a Zenoh thread, where it is
-only decoded and handed over (no inference runs there). `poll` takes the newest answer.
+`submit` sends a query and returns at once; `poll` takes the newest answer. Replies land in
+each query's own FIFO channel, which the control thread reads itself (`try_recv`, or a
+blocking `recv` in lock-step): no callback, no hand-over between threads, which on a busy
+machine costs more than the round trip itself (measured: 1.9 ms against 0.7 ms per lock-step
+tick with a Zenoh callback and a condition variable).
 """
 
 from __future__ import annotations
-
-import threading
 
 import numpy as np
 import zenoh
@@ -15,51 +16,58 @@ from services.protocol import Keys, decode, decode_array, encode, encode_array, 
 
 
 class RemoteVelocitySource:
-    """Velocities of one skill from whichever skill server answers."""
+    """Velocities of one skill from whichever skill server answers. One thread uses it."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, skill: str, *, timeout: float = 0.5):
         self._session = session
         self._key = keys.velocity(skill)
         self._timeout = timeout
-        self._cond = threading.Condition()
-        self._answer: np.ndarray | None = None
-        self._sent = 0  # sequence number of the newest query
-        self._answered = 0  # sequence number of the newest answer taken
+        self._pending: list = []  # reply channels of the queries in flight, oldest first
         self.model_version: int | None = None
         self.last_error: str | None = None
         self.queries = 0
 
     def submit(self, x: np.ndarray) -> None:
-        with self._cond:
-            self._sent += 1
-            seq = self._sent
         payload = encode({"x": encode_array(np.asarray(x, dtype=np.float64)[None, :])})
         self.queries += 1
-        self._session.get(self._key, handler=lambda reply: self._on_reply(seq, reply),
-                          payload=payload, timeout=self._timeout)
+        self._pending.append(self._session.get(self._key, payload=payload, timeout=self._timeout))
+        del self._pending[:-4]  # a query that old is superseded anyway; Zenoh ends it at its timeout
 
-    def _on_reply(self, seq: int, reply: zenoh.Reply) -> None:
+    def poll(self, timeout: float = 0.0) -> np.ndarray | None:
+        """The newest answer (queries older than it are dropped), or None. With ``timeout`` > 0
+        block on the newest query until it answers or ends (its own Zenoh timeout bounds it)."""
+        for i in range(len(self._pending) - 1, -1, -1):
+            answer = self._take(i, block=False)
+            if answer is not None:
+                return answer
+        if timeout > 0 and self._pending:
+            return self._take(len(self._pending) - 1, block=True)
+        return None
+
+    def _take(self, i: int, block: bool) -> np.ndarray | None:
+        channel = self._pending[i]
+        try:
+            reply = channel.recv() if block else channel.try_recv()
+        except zenoh.ZError:  # the query ended without (another) reply
+            del self._pending[i]
+            return None
+        if reply is None:
+            return None
+        answer = self._read(reply)
+        if answer is not None:
+            del self._pending[: i + 1]  # this query and every older one are settled
+        return answer
+
+    def _read(self, reply: zenoh.Reply) -> np.ndarray | None:
         try:
             if reply.ok is None:
                 code, message = parse_error(reply.err.payload.to_bytes())
                 self.last_error = f"skill server: [{code}] {message}"
-                return
+                return None
             msg = decode(reply.ok.payload.to_bytes(), required=("xdot", "model_version"))
             xdot = decode_array(msg["xdot"], "xdot").reshape(-1).copy()
         except Exception as exc:  # a bad reply is a missing answer, never a crash
             self.last_error = f"unreadable velocity reply: {exc}"
-            return
-        with self._cond:
-            if seq <= self._answered:
-                return  # an older query's answer after a newer one's: keep the newer
-            self._answered = seq
-            self._answer = xdot
-            self.model_version = int(msg["model_version"])
-            self._cond.notify_all()
-
-    def poll(self, timeout: float = 0.0) -> np.ndarray | None:
-        with self._cond:
-            if self._answer is None and timeout > 0:
-                self._cond.wait_for(lambda: self._answer is not None, timeout)
-            answer, self._answer = self._answer, None
-            return answer
+            return None
+        self.model_version = int(msg["model_version"])
+        return xdot
