@@ -2,7 +2,8 @@
 
 Real-time factor (simulated seconds / wall seconds) of 1 kHz physics + impedance control +
 Ruckig + one velocity query per tick, where the query goes to a real skill server process over
-Zenoh (`RemoteVelocitySource`, as the simulator service does), beside the same loop with the
+Zenoh (`RemoteVelocitySource`, as the simulator service does), plain and pipelined (the query
+travels while the physics steps; `ExecutorOptions.pipeline`), beside the same loop with the
 velocity computed in-process (`FunctionSource`), in the same run. Prints JSON.
 
     .venv/bin/python bench/bench_lockstep_zenoh.py [--ticks 3000] [--repeats 3]
@@ -27,9 +28,9 @@ from sim import Clock, Executor, ExecutorOptions, FunctionSource, Robot, Simulat
 GOAL = np.array([0.45, 0.2, 0.35, 1.0, 0.0, 0.0, 0.0])
 
 
-def run_ticks(robot: Robot, source, attractor, ticks: int) -> float:
+def run_ticks(robot: Robot, source, attractor, ticks: int, pipeline: bool = False) -> float:
     """Wall seconds for `ticks` lock-step ticks of one execution (restarted if it converges)."""
-    options = ExecutorOptions(clock=Clock.LOCKSTEP, timeout_s=1e3, record=False)
+    options = ExecutorOptions(clock=Clock.LOCKSTEP, timeout_s=1e3, record=False, pipeline=pipeline)
     robot.reset()
     executor = Executor(robot, source, GOAL, attractor, options=options)
     t0 = time.perf_counter()
@@ -59,9 +60,14 @@ def main(argv=None) -> int:
         run_ticks(robot, remote, local.attractor, 300)  # warm up both paths
         run_ticks(robot, inproc, local.attractor, 300)
         out = {"skill": args.skill, "repeats": args.repeats}
-        for name, source in (("zenoh_skill_server", remote), ("in_process", inproc)):
-            walls = [run_ticks(robot, source, local.attractor, args.ticks) for _ in range(args.repeats)]
-            wall = float(np.median(walls))
+        cases = {"zenoh_skill_server": (remote, False), "zenoh_skill_server_pipelined": (remote, True),
+                 "in_process": (inproc, False)}
+        walls = {name: [] for name in cases}
+        for _ in range(args.repeats):  # interleaved, so that outside load falls on all alike
+            for name, (source, pipeline) in cases.items():
+                walls[name].append(run_ticks(robot, source, local.attractor, args.ticks, pipeline))
+        for name in cases:
+            wall = float(np.median(walls[name]))
             out[name] = {"ticks": args.ticks, "median_wall_s": wall, "us_per_tick": wall / args.ticks * 1e6,
                          "real_time_factor": args.ticks * world.time_step / wall}
     print(json.dumps(out, indent=2))

@@ -123,6 +123,11 @@ class ExecutorOptions:
     rest_angular_speed: float = 0.05  # rad/s
     timeout_s: float = 30.0  # s of simulation time, then ABORTED
     lockstep_answer_timeout_s: float = 10.0  # s wall; LOCKSTEP aborts if an answer takes longer
+    # LOCKSTEP only: send the query for this tick's state, then step the physics with the
+    # previous answer while it travels, and wait for it at the next query tick. The command
+    # lags the state by one query period (1 ms, a real robot's bus has as much) and a tick
+    # costs max(physics, round trip) instead of their sum; still reproducible.
+    pipeline: bool = False
     stale_after_s: float = 0.05  # s wall; REALTIME: target twist -> 0 (and query re-sent)
     abort_after_s: float = 1.0  # s wall; REALTIME: no answer this long -> ABORTED
     record: bool = True  # keep per-tick records
@@ -229,6 +234,7 @@ class Executor:
         self.ticks = 0
         self._t0_sim = robot.sim.time
         self._target = np.zeros(6)
+        self._in_flight = False  # LOCKSTEP: a query whose answer the next step waits for
         self._last_answer_wall: float | None = None
         self._query_sent_wall: float | None = None
         self._answers = 0
@@ -323,12 +329,12 @@ class Executor:
             if not self._realtime_query(p, q, now):
                 return self.status
         elif self.ticks % self._query_every == 0:
+            if opts.pipeline and self._in_flight:  # the answer to the previous query tick's state
+                if not self._lockstep_answer():
+                    return self.status
             self.source.submit(self._to_skill(p, q))
-            answer = self.source.poll(opts.lockstep_answer_timeout_s)
-            if answer is None:
-                return self._finish(ExecutionStatus.ABORTED,
-                                    f"no velocity answer within {opts.lockstep_answer_timeout_s} s")
-            if not self._accept(answer):
+            self._in_flight = True
+            if not opts.pipeline and not self._lockstep_answer():
                 return self.status
 
         status = robot.tick(self._target)
@@ -356,19 +362,28 @@ class Executor:
 
     # -- internals ----------------------------------------------------------------------------
 
+    def _lockstep_answer(self) -> bool:
+        """Wait for the answer of the query in flight and take it; False if the run ended."""
+        self._in_flight = False
+        answer = self.source.poll(self.options.lockstep_answer_timeout_s)
+        if answer is None:
+            self._finish(ExecutionStatus.ABORTED,
+                         f"no velocity answer within {self.options.lockstep_answer_timeout_s} s")
+            return False
+        return self._accept(answer)
+
     def _set_transform(self, goal: np.ndarray) -> None:
         q_star = self._attractor[3:]
         self._r = quat.multiply(q_star, quat.conjugate(goal[3:]))
-        self._r_conj = quat.conjugate(self._r)
         self._offset = self._attractor[:3] - goal[:3]
-        self._sign = 1.0
-        self._query_q = goal[3:].copy()
 
     def _to_skill(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         qs = quat.multiply(self._r, q)
-        self._query_q = q.copy()  # the answer is converted at the state it was asked for
-        self._sign = -1.0 if qs @ self._attractor[3:] < 0.0 else 1.0
-        return np.concatenate((p + self._offset, self._sign * qs))
+        sign = -1.0 if qs @ self._attractor[3:] < 0.0 else 1.0
+        # the answer is converted back at the state, and with the transform, it was asked for
+        # (a goal shift may come between a query and its answer)
+        self._conversion = (quat.conjugate(self._r), sign, q.copy())
+        return np.concatenate((p + self._offset, sign * qs))
 
     def _accept(self, answer: np.ndarray) -> bool:
         """Turn a skill-frame velocity (7,) into the target twist; False (ABORTED) if malformed."""
@@ -378,8 +393,9 @@ class Executor:
                          f"velocity source answered an invalid velocity (shape {a.shape}, "
                          f"finite {bool(np.all(np.isfinite(a)))})")
             return False
-        qdot = quat.multiply(self._r_conj, self._sign * a[3:])
-        omega = quat.angular_velocity_from_qdot(self._query_q, qdot)
+        r_conj, sign, query_q = self._conversion
+        qdot = quat.multiply(r_conj, sign * a[3:])
+        omega = quat.angular_velocity_from_qdot(query_q, qdot)
         self._target = np.concatenate((a[:3], omega))
         self._answers += 1
         return True

@@ -85,12 +85,13 @@ class Goal:
 
 class SimService:
     def __init__(self, service: Service, *, robot_id: str, clock: sim.Clock, query_period: float,
-                 gui: bool = False):
+                 gui: bool = False, pipeline: bool = True):
         self.service = service
         self.keys = service.keys
         self.robot_id = robot_id
         self.clock = clock
         self.query_period = query_period
+        self.pipeline = pipeline
         self.sim = sim.Simulation(gui=gui)
         self.robot = sim.Robot(self.sim)
         self.pacer = sim.Pacer(self.sim.time_step)  # one schedule across idle holding and executions
@@ -150,6 +151,7 @@ class SimService:
         options = sim.ExecutorOptions(
             clock=clock, query_period_s=self.query_period, position_tolerance=pos_tol,
             orientation_tolerance=ori_tol, timeout_s=timeout, lockstep_answer_timeout_s=2.0,
+            pipeline=self.pipeline,
         )
         gid = uuid.uuid4().hex[:12]
         source = RemoteVelocitySource(self.service.session, self.keys, skill)
@@ -329,6 +331,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--query-period", type=float, default=float(os.environ.get("RSDS_QUERY_PERIOD", "0.001")),
                         help="seconds between velocity queries (default: every 1 ms tick)")
     parser.add_argument("--gui", action="store_true", help="open PyBullet's window")
+    parser.add_argument("--no-pipeline", action="store_true",
+                        help="lock-step: wait for each answer before stepping (default: the query "
+                             "travels while the physics steps, the command one query period behind)")
     parser.add_argument("--log-level", default=os.environ.get("RSDS_LOG_LEVEL", "INFO"))
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
@@ -336,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--query-period must be in [0.001, 1] s")
     with running(Service(SERVICE)) as service:
         node = SimService(service, robot_id=args.robot, clock=sim.Clock(args.clock),
-                          query_period=args.query_period, gui=args.gui)
+                          query_period=args.query_period, gui=args.gui, pipeline=not args.no_pipeline)
         service.on_close(node.close)
         service.announce()
         node.run(service.stop_event)

@@ -230,3 +230,24 @@ def test_bad_goals_are_refused_with_the_reason(robot, skill, case):
         ex.shift_goal(goal)
     with pytest.raises(ValueError, match=reason):
         validate_goal(goal, ex.options.workspace)
+
+
+@pytest.mark.timeout(60)
+def test_pipelined_lockstep_converges_reproducibly_one_period_behind(robot, skill):
+    """With ``pipeline`` the physics steps while the query travels: each answer is used one
+    query period later. It still waits for every answer (reproducible) and still converges."""
+    attractor, velocity = skill
+    runs = []
+    for make in (lambda: FunctionSource(velocity), lambda: ThreadedSource(velocity, latency_s=2e-4)):
+        robot.reset()
+        source = make()
+        ex = Executor(robot, source, GOAL, attractor, options=ExecutorOptions(pipeline=True))
+        status = ex.run()
+        if isinstance(source, ThreadedSource):
+            source.close()
+        assert status is ExecutionStatus.SUCCEEDED, ex.reason
+        assert_converged(ex, GOAL, "pipelined")
+        assert_jerk_within_limits(ex)
+        assert ex.answers == ex.ticks - 1  # the last query's answer is never needed
+        runs.append(ex.records().measured)
+    np.testing.assert_allclose(runs[0], runs[1], atol=1e-12)  # the same answers, whatever their delay
