@@ -256,18 +256,19 @@ def _check_timeout(timeout) -> float:
     return float(timeout)
 
 
-def _skill_name(name: str) -> str:
+def _checked_name(kind: str, name: str) -> str:
     try:
-        return check_name("skill", name)
+        return check_name(kind, name)
     except ValueError as exc:
         raise InvalidRequest(str(exc)) from None
+
+
+def _skill_name(name: str) -> str:
+    return _checked_name("skill", name)
 
 
 def _robot_name(name: str) -> str:
-    try:
-        return check_name("robot", name)
-    except ValueError as exc:
-        raise InvalidRequest(str(exc)) from None
+    return _checked_name("robot", name)
 
 
 def _floats(values, n: int, what: str) -> list[float]:
