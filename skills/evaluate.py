@@ -16,7 +16,10 @@ EuclideanFlow model with its velocities projected on the tangent space and integ
     models/<shape>_<method>_s<seed>.rsds
 
 Rows are appended to results.csv as models finish; ``--resume`` skips the (shape, seed) units
-already there, so an interrupted study continues where it stopped.
+already there, so an interrupted study continues where it stopped.  ``--first-seed`` splits
+the seeds over several runs (concatenate their results.csv, then ``--summarize``), and
+``--reuse-models`` evaluates the saved models again instead of training (same numbers: the
+evaluation is deterministic).
 """
 
 from __future__ import annotations
@@ -354,7 +357,7 @@ def results_table(rows: list[dict]) -> str:
             mt, _ = _stats(tt)
             shared = any(str(r["shared_model"]) == "True" for r in sel)
             lines.append(
-                f"| {s} | {METHOD_LABELS[m]} | {len(sel)} | {_stats(sr)[0]:.1f} ({min(sr):.1f}) | "
+                f"| {s} | {METHOD_LABELS[m]} | {len(sel)} | {_stats(sr)[0]:.2f} ({min(sr):.1f}) | "
                 f"{md:.4f} ± {sd:.4f} | {mdt:.4f} ± {sdt:.4f} | {mm:.4g} ± {sm:.2g} | "
                 f"{mt:.0f}{' (shared)' if shared else ''} |")
     lines.append("")
@@ -366,7 +369,7 @@ def results_table(rows: list[dict]) -> str:
             continue
         sr = [float(r["success_rate"]) for r in sel]
         full = sum(v >= 100.0 for v in sr)
-        lines.append(f"| {METHOD_LABELS[m]} | {len(sel)} | {_stats(sr)[0]:.1f} | {full}/{len(sel)} | "
+        lines.append(f"| {METHOD_LABELS[m]} | {len(sel)} | {_stats(sr)[0]:.2f} | {full}/{len(sel)} | "
                      f"{_stats([float(r['dtwd']) for r in sel])[0]:.4f} |")
     return "\n".join(lines) + "\n"
 

@@ -175,7 +175,8 @@ def plot_metrics(rows: list[dict], path) -> None:
     shapes = list(dict.fromkeys(r["shape"] for r in rows))
     methods = [m for m in METHOD_LABELS if any(r["method"] == m for r in rows)]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    keys = (("success_rate", "success rate (%)", 100.0), ("velocity_mse", "velocity MSE (rad²/s²)", 1.0),
+    # (column, axis label, factor); the CSV holds the success rate in percent already
+    keys = (("success_rate", "success rate (%)", 1.0), ("velocity_mse", "velocity MSE (rad²/s²)", 1.0),
             ("dtwd", "DTWD (rad)", 1.0))
     width = 0.8 / max(len(methods), 1)
     for ax, (key, label, factor) in zip(axes, keys):

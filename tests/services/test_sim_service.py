@@ -52,6 +52,17 @@ def test_converges_from_several_starts(stack, start):
     assert result.model_version == 1
 
 
+def test_shipped_learned_skill_converges(stack):
+    """The trained grasp skill (RSDS on R3xS3, skills/shipped) drives the robot to its goal."""
+    client, _, _ = stack
+    assert "grasp" in [s.name for s in client.skills()]
+    client.reset()
+    goal = Pose((0.5, 0.1, 0.3), DOWN)
+    result = client.execute("grasp", goal, timeout=30.0).result(timeout=180)
+    assert result.succeeded, result
+    assert result.position_error < POSITION_ATOL and result.orientation_error < ORIENTATION_ATOL
+
+
 def test_converges_to_a_shifted_goal_without_retraining(stack):
     client, _, _ = stack
     run = execute(client, GOAL)
