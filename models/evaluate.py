@@ -56,17 +56,12 @@ def rollout(model, x0, dt: float, steps: int, num_threads: int | None = 1) -> to
 
 
 def goal_rate(model) -> float:
-    """lam = k(x*) |D psi(x*)|_2 / goal_radius: the fastest linearised rate at the attractor."""
+    """lam = k(x*) / goal_radius: the linearised rate at the attractor, v ~ -lam (x - x*)
+    (the goal factor is tanh(d(x, x*) / goal_radius) and the pulled-back direction there is
+    -(x - x*) / |x - x*|, whatever D psi)."""
     with torch.no_grad():
-        att = model.attractor.unsqueeze(0)
-        k = model.magnitude(att)[0].item()
-        if model.eta is None:
-            sigma = 1.0
-        else:
-            y, ex, jex = model.psi_with_frame(att)
-            fy = model.flow_manifold.tangent_basis(y)
-            sigma = torch.linalg.matrix_norm(fy @ jex.transpose(-1, -2), ord=2)[0].item()
-    return k * sigma / model.hyper["goal_radius"]
+        k = model.magnitude(model.attractor.unsqueeze(0))[0].item()
+    return k / model.hyper["goal_radius"]
 
 
 def default_schedule(model, horizon_lengths: float = 4.0, min_steps: int = 400):

@@ -1,6 +1,6 @@
 """The models: RSDS (paper eq. 5) and the EuclideanFlow baselines, thin modules over pure math.
 
-    xdot = k(x) * tanh(r / goal_radius) * u / |u|,   u = D psi*(y) g_n(y),  y = psi(x),
+    xdot = k(x) * tanh(d(x, x*) / goal_radius) * u / |u|,   u = D psi*(y) g_n(y),  y = psi(x),
 
 with psi from ``flow.py``, the pullback from ``pullback.py``, g_n, r, k from ``field.py``.
 y* = psi(x*) is recomputed from the weights on every call, so x* is exactly the equilibrium.
@@ -197,8 +197,14 @@ class _DiffeoField(nn.Module):
         """Tangent velocities xdot (N, n) at points x (N, n); same dtype as a float input."""
         x_in = torch.as_tensor(x)
         x = self._as_points(x_in)
-        direction, r = self.latent_direction(x)
-        speed = self.magnitude(x) * goal_factor(r, self.hyper["goal_radius"])
+        direction, _ = self.latent_direction(x)
+        # The goal factor uses the distance to x* on the magnitude's manifold, not the latent
+        # distance r = |Log_y(y*)|: psi may squeeze a far-away band of the manifold close to y*,
+        # and a factor of r would then stall trajectories there (measured on LASA Sshape:
+        # 7% of the normal speed 0.5-1 rad from the goal). Any factor > 0 away from x* keeps
+        # dV/dt < 0; near x* the pulled-back direction is -delta/|delta|, so v ~ -(k/rho) delta.
+        d = self.magnitude.manifold.dist(x, self.attractor.expand_as(x))
+        speed = self.magnitude(x) * goal_factor(d, self.hyper["goal_radius"])
         v = self._output(x, speed.unsqueeze(-1) * direction)
         return v.to(x_in.dtype) if x_in.is_floating_point() else v
 

@@ -469,7 +469,7 @@ def solve_small(m, b):
 @njit(cache=True, nogil=True)
 def velocity_batch(xs, out, ys, flay, fdim, has_flow, net, n_charts, steps, rk4, y_star,
                    mlay, mag_product, centers, sigma, rbf_w, speed, kappa_max, goal_radius,
-                   olay, project):
+                   attractor, olay, project):
     """Velocities of a batch xs (N, n) into out (N, n) and psi(xs) into ys (N, n).  Returns
     the index of the first state whose pullback matrix was singular, or -1.
 
@@ -540,16 +540,16 @@ def velocity_batch(xs, out, ys, flay, fdim, has_flow, net, n_charts, steps, rk4,
         un = safe_norm(u)
         if un <= 0:
             un = 1.0
-        # magnitude k(x) (field.RBFMagnitude) times the goal factor tanh(r / goal_radius)
+        # magnitude k(x) (field.RBFMagnitude) times the goal factor tanh(d(x, x*) / goal_radius)
         k = speed
+        mt, ms, mz = mlay
         if centers.shape[0] > 0:
-            mt, ms, mz = mlay
             acc = 0.0
             for j in range(centers.shape[0]):
                 dj = dist(mt, ms, mz, mag_product, x, centers[j]) / sigma[j]
                 acc += math.exp(-dj * dj) * rbf_w[j]
             k = speed * math.exp(kappa_max * math.tanh(acc / kappa_max))
-        scale = k * math.tanh(r / goal_radius)
+        scale = k * math.tanh(dist(mt, ms, mz, mag_product, x, attractor) / goal_radius)
         for i in range(n):
             v[i] = scale * (u[i] / un)
         if project:

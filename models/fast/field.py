@@ -107,7 +107,7 @@ class FastField:
             rbf_w = _f64(mag.weights)
         self._args_tail = (mlay, isinstance(mag.manifold, Product), centers, sigma, rbf_w,
                            float(mag.speed), float(mag.kappa_max), float(hp["goal_radius"]),
-                           olay, bool(project))
+                           attractor, olay, bool(project))
         net = _network(model)
         self._args_head = (flay, fdim, model.eta is not None, net, int(hp["n_charts"]),
                            int(hp["steps_per_chart"]), _SOLVERS[hp["solver"]])

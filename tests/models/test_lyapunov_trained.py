@@ -71,3 +71,17 @@ def test_lyapunov_decreases_on_the_shipped_pose_skill():
     steps = int(np.ceil(POSE_HORIZON * goal_rate(model) / 0.5))
     final = check_lyapunov(model, x0, steps, roll=fast_rollout)
     assert final.max() < ATTRACTOR_TOL, f"worst final distance {final.max():.3g}"
+
+
+def test_speed_is_bounded_below_away_from_the_goal(trained_gshape):
+    """No stall far from the goal (DESIGN.md section 4): |xdot| >= speed * exp(-kappa_max) *
+    tanh(d(x, x*) / goal_radius) everywhere, whatever psi does to distances."""
+    model = trained_gshape
+    g = torch.Generator().manual_seed(13)
+    x = model.manifold.random_uniform(2000, generator=g, dtype=model.dtype)
+    hp = model.hyper
+    with torch.no_grad():
+        speed = model.velocity(x).norm(dim=-1)
+    d = model.manifold.dist(x, model.attractor.expand_as(x))
+    floor = hp["speed"] * np.exp(-hp["kappa_max"]) * torch.tanh(d / hp["goal_radius"])
+    assert (speed >= floor * (1 - 1e-9)).all(), f"min ratio {(speed / floor).min():.3g}"
