@@ -107,11 +107,11 @@ class Execution:
 
     def shift_goal(self, goal: Pose) -> None:
         """Move the goal of the running execution; the motion bends toward it smoothly."""
-        self._client._robot_request(self.robot, self._client.keys.goal(self.robot, self.goal_id, "shift"),
+        self._client._request(self._client.keys.goal(self.robot, self.goal_id, "shift"),
                                     {"goal": as_pose(goal).as_array().tolist()})
 
     def cancel(self) -> None:
-        self._client._robot_request(self.robot, self._client.keys.goal(self.robot, self.goal_id, "cancel"), {})
+        self._client._request(self._client.keys.goal(self.robot, self.goal_id, "cancel"), {})
 
     def result(self, timeout: float | None = None, *, records: bool = False) -> Result:
         """Wait for the end (at most ``timeout`` s, default: forever) and return the result."""
@@ -122,12 +122,12 @@ class Execution:
                 self._cond.wait_for(lambda: self._final is not None, 0.25)
                 final = self._final
             if final is None:  # a lost feedback sample must not hang us: ask now and then
-                msg = self._client._robot_request(self.robot, key, {})
+                msg = self._client._request(key, {})
                 if msg["status"] in TERMINAL:
                     final = msg
             if final is not None:
                 if records:
-                    final = self._client._robot_request(self.robot, key, {"records": True}, timeout=10.0)
+                    final = self._client._request(key, {"records": True}, timeout=10.0)
                 self.close()
                 return Result.from_msg(final)
             if deadline is not None and time.monotonic() > deadline:

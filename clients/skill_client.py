@@ -12,7 +12,7 @@ import numpy as np
 import zenoh
 
 from clients.errors import InvalidRequest, RSDSError, RequestTimeout, ServiceUnavailable, error_for
-from clients.pose import Pose, as_pose
+from clients.pose import as_pose
 from clients.robot import Execution, state_from_msg
 from clients.training import Progress, TrainingJob, demos_message, manifold_spec
 from services.protocol import Keys, decode, decode_array, encode, encode_array, parse_error
@@ -140,32 +140,29 @@ class SkillClient:
                "orientation_tolerance": float(orientation_tolerance)}
         if clock is not None:
             msg["clock"] = clock
-        reply = self._robot_request(robot, self.keys.robot(_robot_name(robot), "execute"), msg)
+        reply = self._request(self.keys.robot(_robot_name(robot), "execute"), msg)
         return Execution(self, robot, reply["goal_id"], skill)
 
     def perturb(self, force, torque=(0.0, 0.0, 0.0), duration: float = 0.2, *, robot: str = "panda") -> None:
         """Push the hand with a world-frame force (N) and torque (Nm) for ``duration`` s."""
-        self._robot_request(robot, self.keys.robot(_robot_name(robot), "perturb"),
+        self._request(self.keys.robot(_robot_name(robot), "perturb"),
                             {"force": _floats(force, 3, "force"), "torque": _floats(torque, 3, "torque"),
                              "duration": float(duration)})
 
     def state(self, *, robot: str = "panda") -> dict:
         """The robot's newest state: pose (Pose), twist (6,), joint positions and velocities, time."""
-        return state_from_msg(self._robot_request(robot, self.keys.robot(_robot_name(robot), "state"), {}))
+        return state_from_msg(self._request(self.keys.robot(_robot_name(robot), "state"), {}))
 
     def reset(self, joints=None, *, robot: str = "panda") -> dict:
         """Home posture (or ``joints``, 7 values in rad); a running execution is canceled."""
         msg = {} if joints is None else {"joints": _floats(joints, 7, "joints")}
-        return state_from_msg(self._robot_request(robot, self.keys.robot(_robot_name(robot), "reset"), msg, timeout=10.0))
+        return state_from_msg(self._request(self.keys.robot(_robot_name(robot), "reset"), msg, timeout=10.0))
 
     def camera(self, width: int = 320, height: int = 240, *, robot: str = "panda") -> np.ndarray:
         """An RGB snapshot (height, width, 3) uint8 of the simulated scene."""
-        msg = self._robot_request(robot, self.keys.robot(_robot_name(robot), "camera"),
+        msg = self._request(self.keys.robot(_robot_name(robot), "camera"),
                                   {"width": int(width), "height": int(height)}, timeout=10.0)
         return decode_array(msg["image"], "image").copy()
-
-    def _robot_request(self, robot: str, key: str, msg: dict, timeout: float | None = None) -> dict:
-        return self._request(key, msg, timeout)
 
     # -- training -------------------------------------------------------------------------
     def train(self, name: str, demos, *, manifold, timeout: float = 30.0, **settings) -> TrainingJob:
@@ -222,7 +219,7 @@ class SkillClient:
     def _timeout(self, timeout: float | None) -> float:
         return self.timeout if timeout is None else _check_timeout(timeout)
 
-    def _request(self, key: str, msg: dict, timeout: float | None, *, every: bool = False):
+    def _request(self, key: str, msg: dict, timeout: float | None = None, *, every: bool = False):
         """One query; the first successful reply (or all of them with ``every``)."""
         payload = encode(msg)
         target = zenoh.QueryTarget.ALL if every else zenoh.QueryTarget.BEST_MATCHING

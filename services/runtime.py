@@ -51,20 +51,36 @@ def payload_of(query: zenoh.Query) -> bytes:
     return query.payload.to_bytes()
 
 
-def answer(query: zenoh.Query, handler: Handler) -> None:
-    """Run ``handler`` for one query and always reply and drop it."""
+def error_of(exc: Exception, query: zenoh.Query) -> tuple[ErrorCode, str]:
+    """The error reply for an exception raised while handling ``query``: a ProtocolError's own
+    code and sentence; anything else is a bug, logged and answered as ``internal``."""
+    if isinstance(exc, ProtocolError):
+        return exc.code, exc.message
+    log.error("handler failed for %s", query.key_expr, exc_info=exc)
+    return ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}"
+
+
+def finish(query: zenoh.Query, *, msg: dict | None = None, error: tuple | None = None) -> None:
+    """Reply ``msg`` (or the error ``(code, sentence)``) and drop the query, whatever happens."""
     try:
-        try:
-            reply_ok(query, handler(query))
-        except ProtocolError as exc:
-            reply_error(query, exc.code, exc.message)
-        except Exception as exc:  # a bug must not kill the service; the caller learns of it
-            log.exception("handler failed for %s", query.key_expr)
-            reply_error(query, ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}")
+        if error is not None:
+            reply_error(query, *error)
+        else:
+            reply_ok(query, msg)
     except Exception:  # the caller may be gone (e.g. timed out); nothing left to tell it
         log.debug("could not reply to %s", query.key_expr, exc_info=True)
     finally:
         query.drop()
+
+
+def answer(query: zenoh.Query, handler: Handler) -> None:
+    """Run ``handler`` for one query and always reply and drop it."""
+    try:
+        msg = handler(query)
+    except Exception as exc:  # a bad request or a bug must not kill the service
+        finish(query, error=error_of(exc, query))
+        return
+    finish(query, msg=msg)
 
 
 class QueryWorker:

@@ -117,7 +117,7 @@ def plot_field(ax, model, demos: list[np.ndarray], starts_repro: list[np.ndarray
                random_repro: list[np.ndarray], *, title: str = "", view: View | None = None,
                image_res: int = 90, n_arrows: int = 350, vmax: float | None = None):
     """The learned field on the sphere; ``demos`` and the reproductions are (T, 3) paths."""
-    plt = _plt()
+    _plt()  # selects the Agg backend before anything draws
     view = view or View()
     pts, inside = view.grid(image_res)
     speed = np.full(inside.shape, np.nan)

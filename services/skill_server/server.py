@@ -28,9 +28,9 @@ import torch
 import zenoh
 
 import models
-from services.protocol import ErrorCode, ProtocolError, decode, decode_array, encode_array
+from services.protocol import ProtocolError, decode, decode_array, encode_array
 from services.protocol.keys import check_name
-from services.runtime import Service, payload_of, reply_error, reply_ok, running, setup_logging
+from services.runtime import Service, error_of, finish, payload_of, running, setup_logging
 from services.skill_server.registry import SkillRegistry, _name_and_version, builtin_skills
 
 log = logging.getLogger("rsds.skill_server")
@@ -209,12 +209,8 @@ class _VelocityWorker:
         for query in queries:
             try:
                 skill, x = self._server.parse_velocity(query)
-            except ProtocolError as exc:
-                _finish(query, error=(exc.code, exc.message))
-                continue
-            except Exception as exc:  # a bug must not kill the worker
-                log.exception("velocity query failed")
-                _finish(query, error=(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}"))
+            except Exception as exc:  # a bad request or a bug must not kill the worker
+                finish(query, error=error_of(exc, query))
                 continue
             groups.setdefault(id(skill), (skill, []))[1].append((query, x))
         for skill, items in groups.values():
@@ -222,15 +218,14 @@ class _VelocityWorker:
                 xs = [x for _, x in items]
                 xdot = skill.velocity(xs[0] if len(xs) == 1 else np.concatenate(xs))
             except Exception as exc:
-                log.exception("velocity of %s failed", skill.name)
                 for query, _ in items:
-                    _finish(query, error=(ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}"))
+                    finish(query, error=error_of(exc, query))
                 continue
             start = 0
             for query, x in items:
                 part = xdot[start:start + len(x)]
                 start += len(x)
-                _finish(query, msg={"skill": skill.name, "xdot": encode_array(part), "model_version": skill.version})
+                finish(query, msg={"skill": skill.name, "xdot": encode_array(part), "model_version": skill.version})
 
     def close(self) -> None:
         try:
@@ -238,19 +233,6 @@ class _VelocityWorker:
         except Exception:
             log.debug("undeclare failed", exc_info=True)
         self._thread.join(2.0)
-
-
-def _finish(query: zenoh.Query, *, msg: dict | None = None, error: tuple | None = None) -> None:
-    """Reply (or reply an error) and drop the query, whatever happens."""
-    try:
-        if error is not None:
-            reply_error(query, *error)
-        else:
-            reply_ok(query, msg)
-    except Exception:  # the caller may have gone (timed out)
-        log.debug("could not reply to %s", query.key_expr, exc_info=True)
-    finally:
-        query.drop()
 
 
 def main(argv: list[str] | None = None) -> int:
