@@ -15,7 +15,7 @@ from clients.errors import InvalidRequest, RSDSError, RequestTimeout, ServiceUna
 from clients.pose import as_pose
 from clients.robot import Execution, state_from_msg
 from clients.training import Progress, TrainingJob, demos_message, manifold_spec
-from services.protocol import Keys, decode, decode_array, encode, encode_array, parse_error
+from services.protocol import Keys, decode, decode_array, encode, encode_with_array, parse_error
 from services.protocol.config import key_prefix, zenoh_config
 from services.protocol.keys import check_name
 
@@ -63,6 +63,7 @@ class SkillClient:
         self.keys = Keys(prefix or key_prefix())
         self._session = zenoh.open(zenoh_config(role="client", endpoint=endpoint, path=config))
         self._open: set = set()  # executions and jobs holding subscribers, closed with us
+        self._velocity_keys: dict[str, str] = {}  # skill name -> its velocity key
 
     # -- lifetime -----------------------------------------------------------------------
     def __enter__(self) -> "SkillClient":
@@ -115,9 +116,13 @@ class SkillClient:
         quaternion (x, y, z, w)). Returns an array of the same shape; with ``with_version``,
         ``(xdot, model_version)``.
         """
-        key = self.keys.velocity(_skill_name(name))
+        key = self._velocity_keys.get(name) if isinstance(name, str) else None
+        if key is None:  # checked once per name: this call may run at 1 kHz
+            key = self.keys.velocity(_skill_name(name))
+            if len(self._velocity_keys) < 256:
+                self._velocity_keys[name] = key
         states = _as_states(x)
-        msg = self._request(key, {"x": encode_array(states)}, timeout)
+        msg = self._request(key, encode_with_array({}, "x", states), timeout)
         xdot = decode_array(msg["xdot"], "xdot")
         if xdot.shape != states.shape:
             raise RSDSError(f"server answered shape {xdot.shape} for states of shape {states.shape}")
@@ -219,9 +224,10 @@ class SkillClient:
     def _timeout(self, timeout: float | None) -> float:
         return self.timeout if timeout is None else _check_timeout(timeout)
 
-    def _request(self, key: str, msg: dict, timeout: float | None = None, *, every: bool = False):
-        """One query; the first successful reply (or all of them with ``every``)."""
-        payload = encode(msg)
+    def _request(self, key: str, msg: dict | bytes, timeout: float | None = None, *, every: bool = False):
+        """One query (a message, or its encoded payload); the first successful reply (or all
+        of them with ``every``)."""
+        payload = msg if isinstance(msg, bytes) else encode(msg)
         target = zenoh.QueryTarget.ALL if every else zenoh.QueryTarget.BEST_MATCHING
         replies = self._session.get(key, payload=payload, timeout=self._timeout(timeout), target=target)
         oks, errors = [], []

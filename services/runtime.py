@@ -60,11 +60,15 @@ def error_of(exc: Exception, query: zenoh.Query) -> tuple[ErrorCode, str]:
     return ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}"
 
 
-def finish(query: zenoh.Query, *, msg: dict | None = None, error: tuple | None = None) -> None:
-    """Reply ``msg`` (or the error ``(code, sentence)``) and drop the query, whatever happens."""
+def finish(query: zenoh.Query, *, msg: dict | None = None, error: tuple | None = None,
+           payload: bytes | None = None) -> None:
+    """Reply ``msg`` (or an already encoded ``payload``, or the error ``(code, sentence)``) and
+    drop the query, whatever happens."""
     try:
         if error is not None:
             reply_error(query, *error)
+        elif payload is not None:
+            query.reply(query.key_expr, payload, encoding=MSGPACK)
         else:
             reply_ok(query, msg)
     except Exception:  # the caller may be gone (e.g. timed out); nothing left to tell it

@@ -19,5 +19,9 @@ for model in (RSDS(Sphere(2), [0.0, 0.0, 1.0], {"width": 4}),
               RSDS.geodesic(pose, [0.5, 0, 0.4, 1, 0, 0, 0]),
               EuclideanFlow(Sphere(2), [0.0, 0.0, 1.0], {"width": 4}, projected=True)):
     x = model.attractor.numpy()[None, :] + 0.0
-    compile_field(model).velocity(np.ascontiguousarray(x))
+    field = compile_field(model)
+    field.velocity(np.ascontiguousarray(x))
+    wire = np.frombuffer(x.tobytes(), np.float64).reshape(x.shape)  # read-only, as a request's
+    for states in (x, wire):  # numba compiles one version per writability
+        field.normalise_into(states, 1e-4, np.empty_like(x))
 print(f"fast-path kernels ready ({time.perf_counter() - t0:.1f} s)")

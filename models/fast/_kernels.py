@@ -558,3 +558,31 @@ def velocity_batch(xs, out, ys, flay, fdim, has_flow, net, n_charts, steps, rk4,
         for i in range(n):
             out[s, i] = v[i]
     return bad
+
+
+# --- the serving boundary: states from the wire --------------------------------------------------
+@njit(cache=True, nogil=True)
+def normalise_batch(xs, ftype, fstart, fsize, atol, out):
+    """out <- xs (N, n) with every sphere factor scaled to unit norm.  Returns the first row
+    that is not finite or has a sphere factor further than ``atol`` from unit norm, or -1.
+    (The skill server's check of a request, in one call instead of a dozen numpy ones.)"""
+    nstate, n = xs.shape
+    for s in range(nstate):
+        for i in range(n):
+            v = xs[s, i]
+            if not math.isfinite(v):
+                return s
+            out[s, i] = v
+        for f in range(ftype.shape[0]):
+            if ftype[f] != SPHERE:
+                continue
+            a = fstart[f]
+            acc = 0.0
+            for i in range(a, a + fsize[f]):
+                acc += out[s, i] * out[s, i]
+            nrm = math.sqrt(acc)
+            if abs(nrm - 1.0) > atol:
+                return s
+            for i in range(a, a + fsize[f]):
+                out[s, i] = out[s, i] / nrm
+    return -1

@@ -105,6 +105,7 @@ class FastField:
             centers = _f64(mag.centers)
             sigma = _f64(torch.exp(mag.log_sigma))
             rbf_w = _f64(mag.weights)
+        self._out_layout = olay
         self._args_tail = (mlay, isinstance(mag.manifold, Product), centers, sigma, rbf_w,
                            float(mag.speed), float(mag.kappa_max), float(hp["goal_radius"]),
                            attractor, olay, bool(project))
@@ -123,6 +124,25 @@ class FastField:
     def _kernel(self, xs, out, ys):
         return K.velocity_batch(xs, out, ys, *self._args_head, self.latent_attractor,
                                 *self._args_tail)
+
+    def normalise_into(self, x: np.ndarray, atol: float, out: np.ndarray) -> int:
+        """Check states from outside and put them on the manifold: out <- x (both (N, n)
+        float64) with every sphere factor scaled to unit norm.  Returns the first row that is
+        not finite or has a sphere factor further than ``atol`` from unit norm (out is then
+        incomplete), or -1 when every row is valid."""
+        if x.ndim != 2 or x.shape != out.shape or x.shape[1] != self.ambient_dim:
+            raise ValueError(f"expected states and out of shape (N, {self.ambient_dim}), got "
+                             f"{x.shape} and {out.shape}")
+        ftype, fstart, fsize = self._out_layout
+        return K.normalise_batch(x, ftype, fstart, fsize, float(atol), out)
+
+    def velocity_into(self, xs: np.ndarray, out: np.ndarray, ys: np.ndarray) -> None:
+        """``velocity`` into caller-owned buffers, without checks or copies: xs, out, ys are
+        C-contiguous float64 (N, n) (ys receives psi(xs)); for a serving loop that reuses
+        them.  Raises LinAlgError as ``velocity`` does."""
+        bad = self._kernel(xs, out, ys)
+        if bad >= 0:
+            _singular(bad)
 
     def velocity(self, x: np.ndarray, threads: int = 1) -> np.ndarray:
         """Tangent velocities (N, n) at states x (N, n); float64 (float32 in, float32 out).
@@ -148,15 +168,19 @@ class FastField:
             bads = [f.result() for f in futures]
             bad = next((a + r for (a, _), r in zip(parts, bads) if r >= 0), -1)
         if bad >= 0:
-            raise np.linalg.LinAlgError(f"state {bad}: the pullback matrix D psi is singular or "
-                                        "not finite (a non-finite state, or psi is not a "
-                                        "diffeomorphism there)")
+            _singular(bad)
         return out.astype(np.float32) if x_in.dtype == np.float32 else out
 
     __call__ = velocity
 
     def __repr__(self) -> str:
         return f"<FastField {self.kind} on {self.manifold}>"
+
+
+def _singular(row: int):
+    raise np.linalg.LinAlgError(f"state {row}: the pullback matrix D psi is singular or not "
+                                "finite (a non-finite state, or psi is not a diffeomorphism "
+                                "there)")
 
 
 def compile_field(model) -> FastField:

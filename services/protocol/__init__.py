@@ -14,6 +14,7 @@ from services.protocol.messages import (
     decode_array,
     encode,
     encode_array,
+    encode_with_array,
     error_payload,
     parse_error,
 )
@@ -29,6 +30,7 @@ __all__ = [
     "decode_array",
     "encode",
     "encode_array",
+    "encode_with_array",
     "error_payload",
     "parse_error",
 ]

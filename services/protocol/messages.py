@@ -7,6 +7,7 @@ a malformed payload raises :class:`ProtocolError` naming the problem.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -62,6 +63,30 @@ def decode_array(obj: Any, field: str = "array") -> np.ndarray:
 def encode(msg: dict) -> bytes:
     """Pack a message map, adding the schema version."""
     return msgpack.packb({"v": SCHEMA_VERSION, **msg}, use_bin_type=True)
+
+
+def encode_with_array(fields: dict, name: str, a: np.ndarray) -> bytes:
+    """``encode({**fields, name: encode_array(a)})``, byte for byte, for a C-contiguous
+    little-endian array: everything before the array's data is packed once per (fields, name,
+    dtype, shape) and cached, so a 1 kHz velocity query or reply costs one concatenation.
+    ``fields`` must be hashable values (str, int, float, bool)."""
+    if not a.flags.c_contiguous or a.dtype.str not in _DTYPES:
+        return encode({**fields, name: encode_array(a)})
+    return _head(tuple(fields.items()), name, a.dtype.str, a.shape) + a.tobytes()
+
+
+@functools.lru_cache(maxsize=512)
+def _head(items: tuple, name: str, dtype: str, shape: tuple) -> bytes:
+    empty = encode({**dict(items), name: {"dtype": dtype, "shape": list(shape), "data": b""}})
+    assert empty.endswith(b"\xc4\x00")  # the data field comes last: a bin 8 of length 0
+    size = math.prod(shape) * np.dtype(dtype).itemsize
+    if size < 1 << 8:
+        bin_head = b"\xc4" + size.to_bytes(1, "big")
+    elif size < 1 << 16:
+        bin_head = b"\xc5" + size.to_bytes(2, "big")
+    else:
+        bin_head = b"\xc6" + size.to_bytes(4, "big")
+    return empty[:-2] + bin_head
 
 
 def decode(payload: bytes | bytearray | memoryview, required: tuple[str, ...] = ()) -> dict:

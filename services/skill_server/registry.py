@@ -19,7 +19,7 @@ import torch
 import models
 from models.fast import FastField, compile_field
 from models.manifolds import Product, Euclidean, Sphere
-from services.protocol import MAX_BATCH, ErrorCode, ProtocolError
+from services.protocol import MAX_BATCH, ErrorCode, ProtocolError, encode_with_array
 from services.protocol.keys import check_name
 
 log = logging.getLogger("rsds.skill_server")
@@ -27,6 +27,9 @@ log = logging.getLogger("rsds.skill_server")
 # States may come from float32 clients or a robot's sensors: a sphere factor within this of unit
 # norm is accepted (and projected back on the manifold); further off it is refused.
 ON_MANIFOLD_ATOL = 1e-4
+
+SCRATCH_MAX_STATES = 16  # batches up to this size reuse per-thread buffers (the 1 kHz case)
+_scratch = threading.local()
 
 BUILTIN_ATTRACTOR = np.array([0.5, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0])  # hand down, (x, y, z, w)
 
@@ -118,6 +121,33 @@ class HostedSkill:
             "must have unit norm)",
         )
 
+    def reply(self, x: np.ndarray) -> bytes:
+        """The reply payload of a velocity query for its decoded states ``x``; ProtocolError
+        for states that ``check_states`` refuses (with its reason).
+
+        The serving hot path: with the fast kernel and float64 states of the right shape, the
+        check and the normalisation are one compiled call, the buffers are reused per thread,
+        and the reply is a cached msgpack head plus the data.  Anything else takes the general
+        path (``check_states``, ``velocity``, ``encode``), with the same result."""
+        fast = self.fast
+        n = self.ambient_dim
+        if x.ndim == 1:  # one state, as check_states accepts it
+            x = x[None, :]
+        if (fast is None or x.dtype != np.float64 or x.ndim != 2 or x.shape[1] != n
+                or not 0 < x.shape[0] <= SCRATCH_MAX_STATES or not x.flags.c_contiguous):
+            return self.encode_reply(self.velocity(self.check_states(x)))
+        xn, out, ys = _buffers(x.shape)
+        if fast.normalise_into(x, ON_MANIFOLD_ATOL, xn) >= 0:
+            # refused: check_states raises with the reason and the row (or, at the rounding
+            # edge of the tolerance, accepts; then it is served the general way)
+            return self.encode_reply(self.velocity(self.check_states(x)))
+        fast.velocity_into(xn, out, ys)
+        return self.encode_reply(out)
+
+    def encode_reply(self, xdot: np.ndarray) -> bytes:
+        """The reply payload for velocities ``xdot`` (N, n) of this skill."""
+        return encode_with_array({"skill": self.name, "model_version": self.version}, "xdot", xdot)
+
     def velocity(self, x: np.ndarray) -> np.ndarray:
         """Velocities (N, n) at validated states (N, n)."""
         if self.fast is not None:
@@ -139,6 +169,18 @@ class HostedSkill:
             "source": self.source,
             "metadata": meta,
         }
+
+
+def _buffers(shape: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """This thread's (normalised states, velocities, psi) buffers of ``shape``, reused from
+    query to query: a velocity worker serves one query at a time, and the reply copies out."""
+    cache = getattr(_scratch, "buffers", None)
+    if cache is None:
+        cache = _scratch.buffers = {}
+    bufs = cache.get(shape)
+    if bufs is None:
+        bufs = cache[shape] = (np.empty(shape), np.empty(shape), np.empty(shape))
+    return bufs
 
 
 def _unit_slices(spec: dict) -> tuple[slice, ...] | None:

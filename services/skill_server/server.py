@@ -69,10 +69,11 @@ class SkillServer:
 
     # -- queries -------------------------------------------------------------------------
     def parse_velocity(self, query: zenoh.Query):
-        """(hosted skill, validated states (N, n)) of a velocity query, or ProtocolError."""
+        """(hosted skill, decoded states) of a velocity query, or ProtocolError; the states
+        are not checked yet (``HostedSkill.reply`` or ``check_states`` does that)."""
         skill = self.registry.get(self.service.keys.name_at(str(query.key_expr), 1))
         msg = decode(payload_of(query), required=("x",))
-        return skill, skill.check_states(decode_array(msg["x"], "x"))
+        return skill, decode_array(msg["x"], "x")
 
     def _info(self, query: zenoh.Query) -> dict:
         skill = self.registry.get(self.service.keys.name_at(str(query.key_expr), 1))
@@ -205,10 +206,21 @@ class _VelocityWorker:
             self._answer(queries)
 
     def _answer(self, queries: list) -> None:
+        if len(queries) == 1:  # the usual case: one robot's query at a time
+            query = queries[0]
+            try:
+                skill, x = self._server.parse_velocity(query)
+                payload = skill.reply(x)
+            except Exception as exc:  # a bad request or a bug must not kill the worker
+                finish(query, error=error_of(exc, query))
+                return
+            finish(query, payload=payload)
+            return
         groups: dict[int, tuple] = {}  # id(hosted skill) -> (skill, [(query, states)])
         for query in queries:
             try:
                 skill, x = self._server.parse_velocity(query)
+                x = skill.check_states(x)
             except Exception as exc:  # a bad request or a bug must not kill the worker
                 finish(query, error=error_of(exc, query))
                 continue
@@ -225,7 +237,7 @@ class _VelocityWorker:
             for query, x in items:
                 part = xdot[start:start + len(x)]
                 start += len(x)
-                finish(query, msg={"skill": skill.name, "xdot": encode_array(part), "model_version": skill.version})
+                finish(query, payload=skill.encode_reply(part))
 
     def close(self) -> None:
         try:

@@ -177,3 +177,38 @@ def test_unsupported_models_are_refused_clearly():
     with pytest.raises(ValueError, match="does not support the solver 'midpoint'"):
         compile_field(model)
     assert isinstance(compile_field(RSDS(S2, ATTRACTORS["S2"], {"width": 4})), FastField)
+
+
+def test_normalise_into_checks_and_projects_states_from_outside():
+    pose = Product(Euclidean(3), Sphere(3))
+    fast = compile_field(RSDS.geodesic(pose, [0.5, 0, 0.4, 1, 0, 0, 0]))
+    rng = np.random.default_rng(23)
+    x = np.concatenate([rng.normal(size=(6, 3)), rng.normal(size=(6, 4))], axis=1)
+    x[:, 3:] /= np.linalg.norm(x[:, 3:], axis=1, keepdims=True)
+    x[:, 3:] *= 1.0 + rng.uniform(-0.9e-4, 0.9e-4, size=(6, 1))  # float32-like drift: accepted
+    wire = np.frombuffer(x.tobytes(), np.float64).reshape(x.shape)  # read-only, as decoded
+    out = np.empty_like(x)
+    assert fast.normalise_into(wire, 1e-4, out) == -1
+    np.testing.assert_allclose(out[:, :3], x[:, :3], rtol=0, atol=0)
+    np.testing.assert_allclose(np.linalg.norm(out[:, 3:], axis=1), 1.0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(out[:, 3:], x[:, 3:] / np.linalg.norm(x[:, 3:], axis=1, keepdims=True),
+                               rtol=0, atol=1e-15)
+    for row, value, col in ((4, np.nan, 0), (2, np.inf, 5), (3, 1.01, 6)):
+        bad = x.copy()
+        bad[row, col] = value if col != 6 else bad[row, col] * value + 0.1
+        assert fast.normalise_into(bad, 1e-4, out) == row
+    with pytest.raises(ValueError, match=r"shape \(N, 7\)"):
+        fast.normalise_into(x[0], 1e-4, out[0])
+    with pytest.raises(ValueError, match=r"shape \(N, 7\)"):
+        fast.normalise_into(x, 1e-4, out[:2])
+
+
+def test_velocity_into_reuses_buffers_and_matches_velocity():
+    model = trained_looking(RSDS(S2, ATTRACTORS["S2"], {"width": 8}), seed=24)
+    fast = compile_field(model)
+    x = states(S2, ATTRACTORS["S2"], seed=25, n_uniform=20)
+    out, ys = np.empty_like(x), np.empty_like(x)
+    for part in (x[:1], x[1:2]):  # the same buffers, twice
+        o, y = out[:1], ys[:1]
+        fast.velocity_into(np.ascontiguousarray(part), o, y)
+        np.testing.assert_array_equal(o, fast.velocity(part))

@@ -13,6 +13,7 @@ from services.protocol import (
     decode_array,
     encode,
     encode_array,
+    encode_with_array,
     error_payload,
     parse_error,
 )
@@ -85,3 +86,15 @@ def test_keys_reject_wildcards_and_slashes():
             keys.velocity(bad)
     with pytest.raises(ValueError):
         Keys("rsds/*")
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32, np.uint8])
+@pytest.mark.parametrize("shape", [(1, 7), (3,), (0, 7), (40, 7), (10_000, 7)])  # bin 8, 16 and 32
+def test_encode_with_array_is_encode_byte_for_byte(dtype, shape):
+    a = np.random.default_rng(0).uniform(0, 100, size=shape).astype(dtype)
+    fields = {"skill": "grasp", "model_version": 3}
+    for _ in range(2):  # the second call uses the cached head
+        assert encode_with_array(fields, "xdot", a) == encode({**fields, "xdot": encode_array(a)})
+        assert encode_with_array({}, "x", a) == encode({"x": encode_array(a)})
+    view = np.arange(14.0).reshape(2, 7)[:, ::2]  # not contiguous: the general path
+    assert encode_with_array({}, "x", view) == encode({"x": encode_array(view)})
