@@ -44,3 +44,12 @@ def private_stack(*extra: list[str], skill_server: bool = True):
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def realtime(priority: int) -> bool:
+    """Run this process and every service started after this call under SCHED_FIFO at
+    ``priority`` (0: normal scheduling); True if the kernel accepted it here."""
+    from services.protocol.realtime import set_realtime_priority
+
+    os.environ["RSDS_REALTIME_PRIORITY"] = str(priority)
+    return set_realtime_priority(priority) if priority else False

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from _stack import private_stack
+from _stack import private_stack, realtime
 
 from clients import SkillClient  # noqa: E402
 from services.sim.remote_source import RemoteVelocitySource  # noqa: E402
@@ -46,7 +46,10 @@ def main(argv=None) -> int:
     parser.add_argument("--ticks", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--skill", default="geodesic", help="geodesic or a shipped skill (e.g. grasp)")
+    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                        help="run this process and the services under SCHED_FIFO at N (needs root)")
     args = parser.parse_args(argv)
+    applied = realtime(args.realtime_priority)
     registry = SkillRegistry()
     for name, model in builtin_skills().items():
         registry.offer(name, model, 1, "builtin")
@@ -59,7 +62,8 @@ def main(argv=None) -> int:
         inproc = FunctionSource(lambda x: local.velocity(local.check_states(x)).reshape(-1))
         run_ticks(robot, remote, local.attractor, 300)  # warm up both paths
         run_ticks(robot, inproc, local.attractor, 300)
-        out = {"skill": args.skill, "repeats": args.repeats}
+        out = {"skill": args.skill, "repeats": args.repeats,
+               "realtime_priority": args.realtime_priority if applied else 0}
         cases = {"zenoh_skill_server": (remote, False), "zenoh_skill_server_pipelined": (remote, True),
                  "in_process": (inproc, False)}
         walls = {name: [] for name in cases}

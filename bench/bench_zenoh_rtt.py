@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from _stack import REPO, private_stack
+from _stack import REPO, private_stack, realtime
 
 from clients import SkillClient  # noqa: E402
 
@@ -71,7 +71,10 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--skill", default="geodesic")
     parser.add_argument("--warmup", type=float, default=1.0)
+    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                        help="run this process and the services under SCHED_FIFO at N (needs root)")
     args = parser.parse_args(argv)
+    applied = realtime(args.realtime_priority)
 
     with private_stack([sys.executable, str(REPO / "bench" / "echo_server.py"), "bench/echo"]), \
             SkillClient(timeout=1.0) as client:
@@ -100,6 +103,7 @@ def main(argv=None) -> int:
         results = interleaved({"echo": echo, "skill_velocity": velocity}, args.seconds)
     results["p50_ratio_velocity_over_echo"] = results["skill_velocity"]["p50_ms"] / results["echo"]["p50_ms"]
     results["skill"] = args.skill
+    results["realtime_priority"] = args.realtime_priority if applied else 0
     results["seconds_each"] = args.seconds
     results["period_ms"] = PERIOD * 1e3
     print(json.dumps(results, indent=2))

@@ -8,6 +8,7 @@ comes. A handler's exception becomes an error reply; the service keeps serving.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import signal
 import threading
@@ -30,6 +31,26 @@ Handler = Callable[[zenoh.Query], dict]
 def setup_logging(level: str = "INFO") -> None:
     logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def add_realtime_argument(parser) -> None:
+    """``--realtime-priority N`` (default ``$RSDS_REALTIME_PRIORITY``, 0 = off): see
+    services.protocol.realtime."""
+    from services.protocol.realtime import MAX_PRIORITY, check_priority, priority_from_env
+
+    def priority(text: str) -> int:
+        try:
+            return check_priority(int(text))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer from 0 (off) to {MAX_PRIORITY}, got {text!r}") from None
+
+    try:
+        default = priority_from_env()
+    except ValueError as exc:
+        parser.error(str(exc))
+    parser.add_argument("--realtime-priority", type=priority, default=default, metavar="N",
+                        help="run under SCHED_FIFO at priority N (1-98) for a 1 kHz loop; needs root "
+                             "or CAP_SYS_NICE (default: $RSDS_REALTIME_PRIORITY or 0, off)")
 
 
 def instance_id() -> str:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import zenoh
 
-from services.protocol import Keys, decode, decode_array, encode, encode_array, parse_error
+from services.protocol import Keys, decode, decode_array, encode_with_array, parse_error
 
 
 class RemoteVelocitySource:
@@ -28,7 +28,7 @@ class RemoteVelocitySource:
         self.queries = 0
 
     def submit(self, x: np.ndarray) -> None:
-        payload = encode({"x": encode_array(np.asarray(x, dtype=np.float64)[None, :])})
+        payload = encode_with_array({}, "x", np.ascontiguousarray(x, dtype=np.float64)[None, :])
         self.queries += 1
         self._pending.append(self._session.get(self._key, payload=payload, timeout=self._timeout))
         del self._pending[:-4]  # a query that old is superseded anyway; Zenoh ends it at its timeout

@@ -37,7 +37,8 @@ import zenoh
 import sim
 from services.protocol import ErrorCode, ProtocolError, decode, decode_array, encode, encode_array, parse_error
 from services.protocol.messages import get_float, get_str
-from services.runtime import Service, payload_of, running, setup_logging
+from services.protocol.realtime import set_realtime_priority
+from services.runtime import Service, add_realtime_argument, payload_of, running, setup_logging
 from services.sim.remote_source import RemoteVelocitySource
 
 log = logging.getLogger("rsds.sim")
@@ -335,10 +336,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="lock-step: wait for each answer before stepping (default: the query "
                              "travels while the physics steps, the command one query period behind)")
     parser.add_argument("--log-level", default=os.environ.get("RSDS_LOG_LEVEL", "INFO"))
+    add_realtime_argument(parser)
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     if not (1e-3 <= args.query_period <= 1.0):
         parser.error("--query-period must be in [0.001, 1] s")
+    if args.realtime_priority:  # before the session opens: Zenoh's threads inherit it
+        set_realtime_priority(args.realtime_priority)
     with running(Service(SERVICE)) as service:
         node = SimService(service, robot_id=args.robot, clock=sim.Clock(args.clock),
                           query_period=args.query_period, gui=args.gui, pipeline=not args.no_pipeline)

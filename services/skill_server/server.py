@@ -30,7 +30,8 @@ import zenoh
 import models
 from services.protocol import ProtocolError, decode, decode_array, encode_array
 from services.protocol.keys import check_name
-from services.runtime import Service, error_of, finish, payload_of, running, setup_logging
+from services.protocol.realtime import normal_priority, set_realtime_priority
+from services.runtime import Service, add_realtime_argument, error_of, finish, payload_of, running, setup_logging
 from services.skill_server.registry import SkillRegistry, _name_and_version, builtin_skills
 
 log = logging.getLogger("rsds.skill_server")
@@ -116,6 +117,7 @@ class SkillServer:
             log.warning("not fetching models for %s: loader queue full", source)
 
     def _load_models(self) -> None:
+        normal_priority()  # loading and compiling must never delay a real-time velocity query
         while True:
             item = self._models.get()
             if item is None:
@@ -254,6 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-builtin", action="store_true", help="do not host the built-in geodesic skill")
     parser.add_argument("--no-shipped", action="store_true", help="do not host the skills shipped in skills/shipped")
     parser.add_argument("--log-level", default=os.environ.get("RSDS_LOG_LEVEL", "INFO"))
+    add_realtime_argument(parser)
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     # Small per-query work: intra-op threads cost more than they save and steal the sim's core.
@@ -269,6 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     for directory in dirs:
         registry.load_dir(directory)
 
+    if args.realtime_priority:  # before the session opens: Zenoh's threads inherit it
+        set_realtime_priority(args.realtime_priority)
     with running(Service(SERVICE)) as service:
         SkillServer(service, registry)
         log.info("hosting %s", ", ".join(registry.names()) or "no skills")
