@@ -25,6 +25,12 @@ services:
     environment:
       RSDS_MODELS: "var/models"  # the store; skills/shipped is always loaded too
       RSDS_LOG_LEVEL: "INFO"
+      # SCHED_FIFO priority for 1 kHz queries (e.g. 20; docs/performance.md). No value: taken
+      # from the caller's environment (`RSDS_REALTIME_PRIORITY=20 rsds up`); unset means off.
+      RSDS_REALTIME_PRIORITY:
+    cap_add: [SYS_NICE]  # what SCHED_FIFO needs in a container
+    ulimits:
+      rtprio: 98
     healthcheck:
       test: ["CMD", "rsds", "health", "skill_server"]
       interval: 10s
@@ -39,6 +45,10 @@ services:
       RSDS_ROBOT: "panda"
       RSDS_SIM_CLOCK: "realtime"
       RSDS_LOG_LEVEL: "INFO"
+      RSDS_REALTIME_PRIORITY:  # as for skill-server
+    cap_add: [SYS_NICE]
+    ulimits:
+      rtprio: 98
     healthcheck:
       test: ["CMD", "rsds", "health", "sim"]
       interval: 10s

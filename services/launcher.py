@@ -59,8 +59,11 @@ def load_compose(path: Path = DEFAULT_COMPOSE) -> dict[str, ServiceSpec]:
         if not isinstance(command, list) or not command or not all(isinstance(c, str) for c in command):
             raise LauncherError(f"service {name!r}: command must be a non-empty list of strings")
         env = body.get("environment") or {}
-        if isinstance(env, list):  # the KEY=VALUE list form
-            env = dict(item.split("=", 1) for item in env)
+        if isinstance(env, list):  # the KEY=VALUE list form; a bare KEY passes through
+            env = dict(item.split("=", 1) if "=" in item else (item, None) for item in env)
+        # As in Compose, a variable without a value comes from the caller's environment: it is
+        # left out here, and supervisord hands its own environment down to the service.
+        env = {k: v for k, v in env.items() if v is not None}
         restart = str(body.get("restart", "no"))
         if restart.split(":")[0] not in _RESTART:
             raise LauncherError(f"service {name!r}: unknown restart policy {restart!r}")

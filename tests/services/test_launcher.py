@@ -48,6 +48,17 @@ def test_compose_file_is_compose_specification():
     assert "skill-server" in load_compose()
 
 
+def test_variables_without_a_value_pass_through(tmp_path):
+    doc = tmp_path / "compose.yaml"
+    doc.write_text("services:\n"
+                   "  a:\n    command: [rsds, serve, sim]\n    environment:\n      KEEP: '1'\n      FROM_CALLER:\n"
+                   "  b:\n    command: [rsds, serve, sim]\n    environment: [KEEP=2, FROM_CALLER]\n")
+    specs = load_compose(doc)
+    assert specs["a"].environment == {"KEEP": "1"} and specs["b"].environment == {"KEEP": "2"}
+    real = load_compose()
+    assert "RSDS_REALTIME_PRIORITY" not in real["skill-server"].environment  # off unless the caller sets it
+
+
 def test_bad_compose_is_refused(tmp_path):
     bad = tmp_path / "compose.yaml"
     bad.write_text("services:\n  x:\n    command: 42\n")
