@@ -208,38 +208,47 @@ class _VelocityWorker:
             self._answer(queries)
 
     def _answer(self, queries: list) -> None:
-        if len(queries) == 1:  # the usual case: one robot's query at a time
-            query = queries[0]
-            try:
-                skill, x = self._server.parse_velocity(query)
-                payload = skill.reply(x)
-            except Exception as exc:  # a bad request or a bug must not kill the worker
-                finish(query, error=error_of(exc, query))
-                return
-            finish(query, payload=payload)
-            return
-        groups: dict[int, tuple] = {}  # id(hosted skill) -> (skill, [(query, states)])
+        groups: dict[int, tuple] = {}  # id(hosted skill) -> (skill, [(query, decoded states)])
         for query in queries:
             try:
                 skill, x = self._server.parse_velocity(query)
-                x = skill.check_states(x)
             except Exception as exc:  # a bad request or a bug must not kill the worker
                 finish(query, error=error_of(exc, query))
                 continue
             groups.setdefault(id(skill), (skill, []))[1].append((query, x))
         for skill, items in groups.values():
-            try:
-                xs = [x for _, x in items]
-                xdot = skill.velocity(xs[0] if len(xs) == 1 else np.concatenate(xs))
-            except Exception as exc:
-                for query, _ in items:
+            if len(items) == 1:  # the usual case, one robot's query at a time: the hot path
+                query, x = items[0]
+                try:
+                    payload = skill.reply(x)
+                except Exception as exc:
                     finish(query, error=error_of(exc, query))
-                continue
-            start = 0
-            for query, x in items:
-                part = xdot[start:start + len(x)]
-                start += len(x)
-                finish(query, payload=skill.encode_reply(part))
+                    continue
+                finish(query, payload=payload)
+            else:
+                self._answer_together(skill, items)
+
+    @staticmethod
+    def _answer_together(skill, items: list) -> None:
+        """Queries for one skill that queued up: each checked on its own, one model call."""
+        checked = []
+        for query, x in items:
+            try:
+                checked.append((query, skill.check_states(x)))
+            except Exception as exc:
+                finish(query, error=error_of(exc, query))
+        if not checked:
+            return
+        try:
+            xdot = skill.velocity(np.concatenate([x for _, x in checked]))
+        except Exception as exc:
+            for query, _ in checked:
+                finish(query, error=error_of(exc, query))
+            return
+        start = 0
+        for query, x in checked:
+            finish(query, payload=skill.encode_reply(xdot[start:start + len(x)]))
+            start += len(x)
 
     def close(self) -> None:
         try:
