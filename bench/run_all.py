@@ -19,10 +19,17 @@ BENCHES = {
     "zenoh_rtt_grasp": ["bench_zenoh_rtt.py", "--skill", "grasp"],
     "sim_loop": ["bench_sim_loop.py"],
     "lockstep_zenoh_grasp": ["bench_lockstep_zenoh.py", "--skill", "grasp"],
+    "lockstep_zenoh_geodesic": ["bench_lockstep_zenoh.py", "--skill", "geodesic"],
+    # the same under SCHED_FIFO (client and services; needs root or CAP_SYS_NICE, else it
+    # reports realtime_priority 0 and measures normal scheduling)
+    "zenoh_rtt_geodesic_rt": ["bench_zenoh_rtt.py", "--skill", "geodesic", "--realtime-priority", "20"],
+    "zenoh_rtt_grasp_rt": ["bench_zenoh_rtt.py", "--skill", "grasp", "--realtime-priority", "20"],
+    "lockstep_zenoh_grasp_rt": ["bench_lockstep_zenoh.py", "--skill", "grasp", "--realtime-priority", "20"],
+    "lockstep_zenoh_geodesic_rt": ["bench_lockstep_zenoh.py", "--skill", "geodesic", "--realtime-priority", "20"],
     "training": ["bench_training.py"],
 }
-QUICK = {"zenoh_rtt_geodesic": ["--seconds", "2"], "zenoh_rtt_grasp": ["--seconds", "2"],
-         "lockstep_zenoh_grasp": ["--ticks", "1000", "--repeats", "1"]}
+QUICK = {**{k: ["--seconds", "2"] for k in BENCHES if k.startswith("zenoh_rtt")},
+         **{k: ["--ticks", "1000", "--repeats", "1"] for k in BENCHES if k.startswith("lockstep")}}
 
 
 def main(argv=None) -> int:
