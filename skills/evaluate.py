@@ -26,8 +26,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import ctypes
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -430,7 +432,8 @@ def main(argv: list[str]) -> int:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn"),
+                                 initializer=_exit_with_parent) as pool:
             futures = {pool.submit(run_unit, t): t for t in tasks}
             for fut in as_completed(futures):
                 t = futures[fut]
@@ -443,6 +446,15 @@ def main(argv: list[str]) -> int:
     print(results_table(rows))
     print(f"wrote {csv_path}, {out / 'results.md'} and pictures in {out}", file=sys.stderr)
     return 0
+
+
+def _exit_with_parent() -> None:
+    """Pool initializer: a worker is killed when the study's process dies (PR_SET_PDEATHSIG),
+    so that stopping ``rsds eval lasa`` with any signal never leaves training running."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: Ctrl-C still reaches the whole group
+        pass
 
 
 if __name__ == "__main__":

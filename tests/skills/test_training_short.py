@@ -64,6 +64,53 @@ def test_eval_lasa_end_to_end(tmp_path):
         assert (out / name).stat().st_size > 0, name
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_killing_the_study_kills_its_workers(tmp_path):
+    """SIGTERM to `rsds eval lasa --jobs 2` (not to its group) must not leave workers training."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "eval", "lasa", "--shapes", "GShape", "WShape",
+                             "--seeds", "1", "--epochs", "2000", "--jobs", "2", "--out", str(tmp_path / "eval")],
+                            cwd=repo, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def workers() -> list[int]:
+        out = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True)
+        return [int(p) for p in out.stdout.split()]
+
+    children: list[int] = []
+    try:
+        deadline = time.monotonic() + 90
+        while len(workers()) < 2:  # the pool's workers (and its resource tracker) are up
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.2)
+        time.sleep(3.0)  # they import torch and start training
+        children = workers()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+        deadline = time.monotonic() + 20
+        alive = children
+        while alive and time.monotonic() < deadline:
+            time.sleep(0.2)
+            alive = [p for p in alive if Path(f"/proc/{p}").exists()
+                     and "Z" not in Path(f"/proc/{p}/stat").read_text().split(")")[-1].split()[0]]
+        assert alive == [], f"workers still running after the study died: {alive}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for p in set(children) | set(workers() if proc.poll() is None else []):
+            try:
+                os.kill(p, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
 @pytest.mark.parametrize("argv, message", [
     (["lasa", "--shapes", "GSHape", "--out", "x"], "unknown shape(s) GSHape; valid shapes: "),
     (["lasa", "--seeds", "0", "--out", "x"], "expected a positive integer"),
