@@ -20,8 +20,9 @@ def main(key: str) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    if priority_from_env():  # as the skill server does, so that both run alike
-        set_realtime_priority(priority_from_env())
+    priority = priority_from_env()
+    if priority:  # as the skill server does, so that both run alike
+        set_realtime_priority(priority)
     with zenoh.open(zenoh_config(role="service")) as session:
         queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(1024))
         token = session.liveliness().declare_token(f"{key}/alive")

@@ -108,7 +108,7 @@ class Execution:
     def shift_goal(self, goal: Pose) -> None:
         """Move the goal of the running execution; the motion bends toward it smoothly."""
         self._client._request(self._client.keys.goal(self.robot, self.goal_id, "shift"),
-                                    {"goal": as_pose(goal).as_array().tolist()})
+                              {"goal": as_pose(goal).as_array().tolist()})
 
     def cancel(self) -> None:
         self._client._request(self._client.keys.goal(self.robot, self.goal_id, "cancel"), {})

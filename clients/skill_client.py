@@ -151,8 +151,8 @@ class SkillClient:
     def perturb(self, force, torque=(0.0, 0.0, 0.0), duration: float = 0.2, *, robot: str = "panda") -> None:
         """Push the hand with a world-frame force (N) and torque (Nm) for ``duration`` s."""
         self._request(self.keys.robot(_robot_name(robot), "perturb"),
-                            {"force": _floats(force, 3, "force"), "torque": _floats(torque, 3, "torque"),
-                             "duration": float(duration)})
+                      {"force": _floats(force, 3, "force"), "torque": _floats(torque, 3, "torque"),
+                       "duration": float(duration)})
 
     def state(self, *, robot: str = "panda") -> dict:
         """The robot's newest state: pose (Pose), twist (6,), joint positions and velocities, time."""
@@ -166,7 +166,7 @@ class SkillClient:
     def camera(self, width: int = 320, height: int = 240, *, robot: str = "panda") -> np.ndarray:
         """An RGB snapshot (height, width, 3) uint8 of the simulated scene."""
         msg = self._request(self.keys.robot(_robot_name(robot), "camera"),
-                                  {"width": int(width), "height": int(height)}, timeout=10.0)
+                            {"width": int(width), "height": int(height)}, timeout=10.0)
         return decode_array(msg["image"], "image").copy()
 
     # -- training -------------------------------------------------------------------------

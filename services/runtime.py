@@ -20,6 +20,7 @@ import zenoh
 
 from services.protocol import ErrorCode, Keys, ProtocolError, encode, error_payload
 from services.protocol.config import key_prefix, zenoh_config
+from services.protocol.realtime import MAX_PRIORITY, check_priority, priority_from_env
 
 log = logging.getLogger("rsds")
 
@@ -36,8 +37,6 @@ def setup_logging(level: str = "INFO") -> None:
 def add_realtime_argument(parser) -> None:
     """``--realtime-priority N`` (default ``$RSDS_REALTIME_PRIORITY``, 0 = off): see
     services.protocol.realtime."""
-    from services.protocol.realtime import MAX_PRIORITY, check_priority, priority_from_env
-
     def priority(text: str) -> int:
         try:
             return check_priority(int(text))
@@ -109,9 +108,11 @@ def answer(query: zenoh.Query, handler: Handler) -> None:
 
 
 class QueryWorker:
-    """A queryable whose queries a dedicated thread answers, one at a time, in arrival order."""
+    """A queryable whose queries a dedicated thread answers, one at a time, in arrival order.
 
-    def __init__(self, session: zenoh.Session, key: str, handler: Handler, *, complete: bool = False,
+    A subclass may override ``_run`` to drain the channel its own way (``handler`` None)."""
+
+    def __init__(self, session: zenoh.Session, key: str, handler: Handler | None, *, complete: bool = False,
                  capacity: int = 4096, name: str | None = None):
         self.key = key
         self._handler = handler

@@ -116,7 +116,7 @@ class FastField:
         # y* = psi(x*) by this kernel (a first call that also compiles or loads it), so that
         # x = x* gives y = y* bit for bit (then v is 0 up to the rounding of Log_y(y), ~1e-15,
         # as on the training path)
-        self.latent_attractor = attractor.copy()
+        self.latent_attractor = attractor.copy()  # any y* will do: only ys is wanted here
         y = np.empty((1, self.ambient_dim))
         self._kernel(attractor[None], np.empty_like(y), y)
         self.latent_attractor = y[0].copy()

@@ -31,7 +31,8 @@ import models
 from services.protocol import ProtocolError, decode, decode_array, encode_array
 from services.protocol.keys import check_name
 from services.protocol.realtime import normal_priority, set_realtime_priority
-from services.runtime import Service, add_realtime_argument, error_of, finish, payload_of, running, setup_logging
+from services.runtime import (QueryWorker, Service, add_realtime_argument, error_of, finish, payload_of,
+                              running, setup_logging)
 from services.skill_server.registry import SkillRegistry, _name_and_version, builtin_skills
 
 log = logging.getLogger("rsds.skill_server")
@@ -179,7 +180,7 @@ class SkillServer:
 MAX_COALESCE = 64  # queries answered by one model call when they queue up
 
 
-class _VelocityWorker:
+class _VelocityWorker(QueryWorker):
     """The velocity queryable, drained by its own thread.
 
     Queries that queued up while the model was busy (several robots, a slow model, a loaded
@@ -189,10 +190,7 @@ class _VelocityWorker:
 
     def __init__(self, server: "SkillServer", session: zenoh.Session, key: str):
         self._server = server
-        self._queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(4096))
-        self._channel = self._queryable.handler
-        self._thread = threading.Thread(target=self._run, name="velocity", daemon=True)
-        self._thread.start()
+        super().__init__(session, key, None, name="velocity")
 
     def _run(self) -> None:
         while True:
@@ -249,14 +247,6 @@ class _VelocityWorker:
         for query, x in checked:
             finish(query, payload=skill.encode_reply(xdot[start:start + len(x)]))
             start += len(x)
-
-    def close(self) -> None:
-        try:
-            self._queryable.undeclare()
-        except Exception:
-            log.debug("undeclare failed", exc_info=True)
-        self._thread.join(2.0)
-
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="rsds serve skill-server", description=__doc__.splitlines()[0])
