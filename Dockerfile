@@ -8,5 +8,8 @@ COPY skills ./skills
 COPY sim ./sim
 COPY services ./services
 COPY clients ./clients
+COPY protocol ./protocol
+COPY realtime ./realtime
+COPY apps ./apps
 RUN pip install --no-cache-dir . && python -m models.fast
 CMD ["rsds", "--help"]

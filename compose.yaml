@@ -4,7 +4,7 @@
 #   rsds up [--detach]         runs the same services as local processes under supervisor
 #
 # All services share the host network: they talk over Zenoh on loopback endpoints
-# (services/protocol/zenoh.json5), and find each other through liveliness, so start order is free.
+# (protocol/zenoh.json5), and find each other through liveliness, so start order is free.
 # `rsds up` reads `command`, `environment` and `restart` from this file; `healthcheck` is used by
 # `docker compose` and, locally, by `rsds status`.
 name: rsds

@@ -14,7 +14,7 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from services.protocol.config import write_config  # noqa: E402
+from protocol.config import write_config  # noqa: E402
 
 
 def free_port() -> int:
@@ -32,7 +32,7 @@ def private_stack(*extra: list[str], skill_server: bool = True):
     env = dict(os.environ, RSDS_ZENOH_CONFIG=str(conf), RSDS_PREFIX="bench", PYTHONPATH=str(REPO),
                RSDS_MODELS=str(tmp / "models"), RSDS_LOG_LEVEL="WARNING")
     os.environ.update(RSDS_ZENOH_CONFIG=str(conf), RSDS_PREFIX="bench")
-    commands = ([[sys.executable, "-m", "services.cli", "serve", "skill-server"]] if skill_server else []) + list(extra)
+    commands = ([[sys.executable, "-m", "apps.cli", "serve", "skill-server"]] if skill_server else []) + list(extra)
     procs = [subprocess.Popen(cmd, env=env) for cmd in commands]
     try:
         yield env
@@ -49,7 +49,7 @@ def private_stack(*extra: list[str], skill_server: bool = True):
 def realtime(priority: int) -> bool:
     """Run this process and every service started after this call under SCHED_FIFO at
     ``priority`` (0: normal scheduling); True if the kernel accepted it here."""
-    from services.protocol.realtime import set_realtime_priority
+    from realtime import set_realtime_priority
 
     os.environ["RSDS_REALTIME_PRIORITY"] = str(priority)
     return set_realtime_priority(priority) if priority else False

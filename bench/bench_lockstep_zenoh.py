@@ -16,7 +16,6 @@ import json
 import time
 
 import numpy as np
-
 from _stack import private_stack, realtime
 
 from clients import SkillClient  # noqa: E402

@@ -18,7 +18,6 @@ import sys
 import time
 
 import numpy as np
-
 from _stack import REPO, private_stack, realtime
 
 from clients import SkillClient  # noqa: E402

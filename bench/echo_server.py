@@ -12,8 +12,8 @@ import threading
 
 import zenoh
 
-from services.protocol.config import zenoh_config
-from services.protocol.realtime import priority_from_env, set_realtime_priority
+from protocol.config import zenoh_config
+from realtime import priority_from_env, set_realtime_priority
 
 
 def main(key: str) -> int:

@@ -19,7 +19,6 @@ from clients.pose import Pose
 from clients.robot import Execution, Feedback, Result
 from clients.skill_client import SkillClient, SkillInfo, SkillSummary
 from clients.training import Progress, TrainingCanceled, TrainingFailed, TrainingJob
-from services.protocol.realtime import set_realtime_priority  # for a 1 kHz loop: before SkillClient()
 
 __all__ = [
     "Execution",
@@ -39,5 +38,4 @@ __all__ = [
     "TrainingCanceled",
     "TrainingFailed",
     "TrainingJob",
-    "set_realtime_priority",
 ]

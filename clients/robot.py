@@ -10,7 +10,7 @@ import numpy as np
 
 from clients.errors import RequestTimeout
 from clients.pose import Pose, as_pose
-from services.protocol import decode, decode_array
+from protocol import decode, decode_array
 
 TERMINAL = ("succeeded", "aborted", "canceled")
 

@@ -11,13 +11,13 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from clients.errors import InvalidRequest, RSDSError, RequestTimeout, ServiceUnavailable, error_for
+from clients.errors import InvalidRequest, RequestTimeout, RSDSError, ServiceUnavailable, error_for
 from clients.pose import as_pose
 from clients.robot import Execution, state_from_msg
 from clients.training import Progress, TrainingJob, demos_message, manifold_spec
-from services.protocol import Keys, decode, decode_array, encode, encode_with_array, parse_error
-from services.protocol.config import key_prefix, zenoh_config
-from services.protocol.keys import check_name
+from protocol import Keys, decode, decode_array, encode, encode_with_array, parse_error
+from protocol.config import key_prefix, zenoh_config
+from protocol.keys import check_name
 
 DEFAULT_TIMEOUT = 2.0  # s, for every call unless given
 

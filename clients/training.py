@@ -21,7 +21,7 @@ import numpy as np
 import zenoh
 
 from clients.errors import InvalidRequest, RequestTimeout, RSDSError, ServiceUnavailable
-from services.protocol import decode, encode_array
+from protocol import decode, encode_array
 
 TERMINAL = ("succeeded", "failed", "canceled")
 POLL_PERIOD = 1.0  # s: without news, ask the trainer (a lost sample must not hang a wait)

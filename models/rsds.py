@@ -24,6 +24,7 @@ from .field import RBFMagnitude, canonical_field, goal_factor, safe_normalize
 from .manifolds import Euclidean, Manifold
 from .pullback import constrained_pullback, pullback_matrix, pullback_solve
 
+
 # name: (default, validator returning a reason or None)
 def _int_in(lo, hi):
     return lambda v: None if (isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi) \

@@ -1,7 +1,7 @@
 """``rsds up``: the services of compose.yaml as local processes under supervisor.
 
 compose.yaml is the one description of the stack. Locally each service's ``command`` runs in
-this Python environment (a leading ``rsds`` becomes ``python -m services.cli``), with its
+this Python environment (a leading ``rsds`` becomes ``python -m apps.cli``), with its
 ``environment``, under a generated supervisord config that restarts crashed services and keeps
 one log per service in ``var/log/``. Start order does not matter: the services wait for their
 peers through Zenoh liveliness.
@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import shlex
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -19,7 +20,6 @@ import xmlrpc.client
 from dataclasses import dataclass
 from http.client import HTTPConnection
 from pathlib import Path
-import socket
 
 import yaml
 
@@ -88,7 +88,7 @@ class Stack:
     def local_command(self, spec: ServiceSpec) -> list[str]:
         cmd = list(spec.command)
         if cmd[0] == "rsds":
-            cmd = [sys.executable, "-m", "services.cli", *cmd[1:]]
+            cmd = [sys.executable, "-m", "apps.cli", *cmd[1:]]
         return cmd
 
     def write_config(self, services: list[str] | None = None) -> Path:

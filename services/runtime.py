@@ -18,9 +18,9 @@ from typing import Callable, Iterator
 
 import zenoh
 
-from services.protocol import ErrorCode, Keys, ProtocolError, encode, error_payload
-from services.protocol.config import key_prefix, zenoh_config
-from services.protocol.realtime import MAX_PRIORITY, check_priority, priority_from_env
+from protocol import ErrorCode, Keys, ProtocolError, encode, error_payload
+from protocol.config import key_prefix, zenoh_config
+from realtime import MAX_PRIORITY, check_priority, priority_from_env
 
 log = logging.getLogger("rsds")
 
@@ -36,7 +36,7 @@ def setup_logging(level: str = "INFO") -> None:
 
 def add_realtime_argument(parser) -> None:
     """``--realtime-priority N`` (default ``$RSDS_REALTIME_PRIORITY``, 0 = off): see
-    services.protocol.realtime."""
+    realtime."""
     def priority(text: str) -> int:
         try:
             return check_priority(int(text))

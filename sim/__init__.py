@@ -4,8 +4,16 @@ Pure numpy + pybullet + ruckig; imports neither `services` nor `models`. See doc
 """
 
 from .clock import Pacer
-from .executor import (Clock, ExecutionStatus, Executor, ExecutorOptions, Feedback, Records,
-                       Workspace, validate_goal)
+from .executor import (
+                       Clock,
+                       ExecutionStatus,
+                       Executor,
+                       ExecutorOptions,
+                       Feedback,
+                       Records,
+                       Workspace,
+                       validate_goal,
+)
 from .impedance import Gains
 from .reference import Limits, ReferenceStatus
 from .robot import Robot

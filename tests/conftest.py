@@ -41,7 +41,7 @@ class Processes:
 
     def start(self, *args: str, name: str = "service", cwd: Path | None = None) -> subprocess.Popen:
         log = open(self.log_dir / f"{name}-{len(self.procs)}.log", "wb")
-        proc = subprocess.Popen([sys.executable, "-m", "services.cli", *args], env=self.env,
+        proc = subprocess.Popen([sys.executable, "-m", "apps.cli", *args], env=self.env,
                                 stdout=log, stderr=subprocess.STDOUT, cwd=cwd or REPO,
                                 start_new_session=True)
         proc.log_path = Path(log.name)
@@ -68,7 +68,7 @@ class Processes:
 
 def make_env(folder: Path) -> dict:
     """Environment of a private stack: its own Zenoh port and config, models folder, prefix."""
-    from services.protocol.config import write_config
+    from protocol.config import write_config
 
     port = free_port()
     conf = write_config(folder / "zenoh.json5", port)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import zenoh
 
-from services.protocol import Keys, decode, decode_array, encode_with_array, parse_error
+from protocol import Keys, decode, decode_array, encode_with_array, parse_error
 
 
 class RemoteVelocitySource:

@@ -35,9 +35,17 @@ import numpy as np
 import zenoh
 
 import sim
-from services.protocol import ErrorCode, ProtocolError, decode, decode_array, encode, encode_array, parse_error
-from services.protocol.messages import get_float, get_str
-from services.protocol.realtime import set_realtime_priority
+from protocol import (
+    ErrorCode,
+    ProtocolError,
+    decode,
+    decode_array,
+    encode,
+    encode_array,
+    parse_error,
+)
+from protocol.messages import get_float, get_str
+from realtime import set_realtime_priority
 from services.runtime import Service, add_realtime_argument, payload_of, running, setup_logging
 from services.sim.remote_source import RemoteVelocitySource
 

@@ -18,9 +18,9 @@ import torch
 
 import models
 from models.fast import FastField, compile_field
-from models.manifolds import Product, Euclidean, Sphere
-from services.protocol import MAX_BATCH, ErrorCode, ProtocolError, encode_with_array
-from services.protocol.keys import check_name
+from models.manifolds import Euclidean, Product, Sphere
+from protocol import MAX_BATCH, ErrorCode, ProtocolError, encode_with_array
+from protocol.keys import check_name
 
 log = logging.getLogger("rsds.skill_server")
 

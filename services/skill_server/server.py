@@ -28,11 +28,19 @@ import torch
 import zenoh
 
 import models
-from services.protocol import ProtocolError, decode, decode_array, encode_array
-from services.protocol.keys import check_name
-from services.protocol.realtime import normal_priority, set_realtime_priority
-from services.runtime import (QueryWorker, Service, add_realtime_argument, error_of, finish, payload_of,
-                              running, setup_logging)
+from protocol import ProtocolError, decode, decode_array, encode_array
+from protocol.keys import check_name
+from realtime import normal_priority, set_realtime_priority
+from services.runtime import (
+    QueryWorker,
+    Service,
+    add_realtime_argument,
+    error_of,
+    finish,
+    payload_of,
+    running,
+    setup_logging,
+)
 from services.skill_server.registry import SkillRegistry, _name_and_version, builtin_skills
 
 log = logging.getLogger("rsds.skill_server")

@@ -1,7 +1,7 @@
 """The trainer: trains RSDS models from demonstrations over Zenoh, validates, stores, publishes.
 
     rsds serve trainer            the service (services/trainer/service.py)
-    rsds train NAME --demos FILE  a job from the command line (services/trainer/cli.py)
+    rsds train NAME --demos FILE  a job from the command line (apps/train.py)
 
 The pieces: ``validation`` (what a submission must satisfy), ``jobs`` (the job folder that is
 the only channel to the worker), ``worker`` (the training subprocess), ``store`` (the model

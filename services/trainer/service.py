@@ -35,12 +35,17 @@ from pathlib import Path
 import torch
 import zenoh
 
-from services.protocol import ErrorCode, ProtocolError, decode, encode
+from protocol import ErrorCode, ProtocolError, decode, encode
 from services.runtime import MSGPACK, Service, payload_of, reply_error, running, setup_logging
 from services.trainer import jobs as J
 from services.trainer.store import ModelStore
-from services.trainer.validation import (check_demos, check_manifold, check_settings, check_skill,
-                                         decode_demos)
+from services.trainer.validation import (
+    check_demos,
+    check_manifold,
+    check_settings,
+    check_skill,
+    decode_demos,
+)
 
 log = logging.getLogger("rsds.trainer")
 
@@ -455,7 +460,7 @@ def _try(fn, *args) -> None:
 
 
 def _safe_chunk(name: str) -> bool:
-    from services.protocol.keys import check_name
+    from protocol.keys import check_name
 
     try:
         check_name("name", name)

@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
-from services.protocol.keys import check_name
+from protocol.keys import check_name
 
 log = logging.getLogger("rsds.trainer")
 

@@ -16,8 +16,8 @@ import torch
 
 from models.field import frechet_mean
 from models.manifolds import Manifold, manifold_from_spec
-from services.protocol import ErrorCode, ProtocolError, decode_array
-from services.protocol.keys import check_name
+from protocol import ErrorCode, ProtocolError, decode_array
+from protocol.keys import check_name
 
 # Recorded data may be float32: a sphere factor within this of unit norm is accepted and projected.
 ON_MANIFOLD_ATOL = 1e-3

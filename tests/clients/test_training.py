@@ -7,7 +7,7 @@ import pytest
 
 from clients import InvalidRequest
 from clients.training import Progress, demos_message, manifold_spec
-from services.protocol import decode_array
+from protocol import decode_array
 
 
 def test_manifold_names_become_specs():

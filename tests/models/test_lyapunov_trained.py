@@ -10,7 +10,6 @@ length scales; dt = 0.5 / lam is a quarter of that bound.
 from pathlib import Path
 
 import numpy as np
-import pytest
 import torch
 
 from models import load_model, rollout

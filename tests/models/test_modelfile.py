@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from models import (RSDS, EuclideanFlow, ModelFileError, load_model, model_from_bytes,
-                    model_to_bytes, save_model)
+from models import (
+    RSDS,
+    EuclideanFlow,
+    ModelFileError,
+    load_model,
+    model_from_bytes,
+    model_to_bytes,
+    save_model,
+)
 from models.manifolds import Euclidean, Product, Sphere
 
 R3S3 = Product(Euclidean(3), Sphere(3))

@@ -33,7 +33,7 @@ def alive(pid: int) -> bool:
 
 
 def rsds(env, root, *args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "services.cli", "--root", str(root), *args], env=env,
+    return subprocess.run([sys.executable, "-m", "apps.cli", "--root", str(root), *args], env=env,
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -115,7 +115,7 @@ def test_up_detached_serves_restarts_on_crash_and_down_leaves_nothing(zenoh_env,
 def test_up_in_foreground_stops_everything_on_ctrl_c(zenoh_env, tmp_path):
     root = tmp_path / "fg"
     root.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "--root", str(root), "up", "skill-server"],
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "--root", str(root), "up", "skill-server"],
                             env=zenoh_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     stack = Stack(root)
     try:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.protocol import ProtocolError, decode, decode_array, encode, encode_array
+from protocol import ProtocolError, decode, decode_array, encode, encode_array
 from services.skill_server.registry import SCRATCH_MAX_STATES, SkillRegistry, builtin_skills
 
 SHIPPED = Path(__file__).resolve().parents[2] / "skills" / "shipped"

@@ -7,10 +7,9 @@ import time
 import msgpack
 import numpy as np
 import pytest
-import zenoh
 
 from clients import InvalidRequest, ServiceUnavailable, SkillClient, SkillNotFound
-from services.protocol import SCHEMA_VERSION, Keys, parse_error
+from protocol import SCHEMA_VERSION, Keys, parse_error
 
 STARTUP_TIMEOUT = 60.0  # s: the server imports torch
 GOAL = np.array([0.5, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0])  # the built-in skill's attractor
@@ -161,7 +160,7 @@ def test_concurrent_queries_each_get_their_own_answer(server):
     each reply must still be the velocity at its own state."""
     import threading
 
-    from services.protocol import decode, decode_array, encode, encode_array
+    from protocol import decode, decode_array, encode, encode_array
 
     client, _ = server
     rng = np.random.default_rng(1)

@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
 import time
 
 import numpy as np
 import pytest
 
 from clients import InvalidRequest, ServiceUnavailable, TrainingCanceled, TrainingFailed
-from tests.services.trainer_helpers import (NORTH, POSE_GOAL, STARTUP_TIMEOUT, client_for, geodesic_bytes,
-                                            lasa_demos, wait_log, wait_served)
+from tests.services.trainer_helpers import (
+    STARTUP_TIMEOUT,
+    client_for,
+    geodesic_bytes,
+    lasa_demos,
+    wait_served,
+)
 
 QUICK = dict(epochs=15, samples_per_demo=12, n_starts=8, min_success_rate=0.5)  # seconds, not minutes
 LONG = dict(epochs=100_000, samples_per_demo=12)  # a job that runs until it is stopped
@@ -209,7 +213,7 @@ def test_rsds_train_command_trains_from_a_demo_file(trainer_only, module_stack, 
     env, _ = module_stack
     demos = lasa_demos(subsample=100)
     path = save_demos(tmp_path / "angle.npz", {"type": "sphere", "dim": 2}, demos)
-    cmd = [sys.executable, "-m", "services.cli", "train", "from_file", "--demos", str(path), "--epochs", "5",
+    cmd = [sys.executable, "-m", "apps.cli", "train", "from_file", "--demos", str(path), "--epochs", "5",
            "--samples-per-demo", "8", "--set", "n_starts=4", "--set", "min_success_rate=0.5"]
     done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=150)
     assert done.returncode == 0, done.stderr[-2000:]

@@ -9,10 +9,16 @@ import pickle
 import numpy as np
 import pytest
 
-from services.protocol import ErrorCode, ProtocolError
+from protocol import ErrorCode, ProtocolError
 from services.trainer.demofile import DemoFileError, load_demos, save_demos
 from services.trainer.store import ModelStore
-from services.trainer.validation import SETTINGS, check_demos, check_manifold, check_settings, check_skill
+from services.trainer.validation import (
+    SETTINGS,
+    check_demos,
+    check_manifold,
+    check_settings,
+    check_skill,
+)
 
 S2 = {"type": "sphere", "dim": 2}
 

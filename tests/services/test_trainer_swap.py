@@ -10,9 +10,15 @@ import msgpack
 import numpy as np
 import pytest
 
-from services.protocol import decode, decode_array, encode, encode_array, parse_error
-from tests.services.trainer_helpers import (POSE_GOAL, STARTUP_TIMEOUT, client_for, geodesic_bytes, wait_log,
-                                            wait_served)
+from protocol import decode, decode_array, encode, encode_array, parse_error
+from tests.services.trainer_helpers import (
+    POSE_GOAL,
+    STARTUP_TIMEOUT,
+    client_for,
+    geodesic_bytes,
+    wait_log,
+    wait_served,
+)
 
 QUERY_PERIOD = 0.001  # s: the control loop's 1 kHz
 SPEED_RTOL = 1e-9  # the speed of a reply matches the speed of the version it names

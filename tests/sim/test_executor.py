@@ -7,8 +7,16 @@ import threading
 import numpy as np
 import pytest
 
-from sim import (HOME_JOINTS, Clock, ExecutionStatus, Executor, ExecutorOptions, FunctionSource,
-                 ThreadedSource, validate_goal)
+from sim import (
+    HOME_JOINTS,
+    Clock,
+    ExecutionStatus,
+    Executor,
+    ExecutorOptions,
+    FunctionSource,
+    ThreadedSource,
+    validate_goal,
+)
 from sim import quaternion as quat
 
 POSITION_ATOL = 0.01  # m, the executor's default success tolerance

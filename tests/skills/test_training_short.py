@@ -76,7 +76,7 @@ def test_killing_the_study_kills_its_workers(tmp_path):
     from pathlib import Path
 
     repo = Path(__file__).resolve().parents[2]
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "eval", "lasa", "--shapes", "GShape", "WShape",
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "eval", "lasa", "--shapes", "GShape", "WShape",
                              "--seeds", "1", "--epochs", "2000", "--jobs", "2", "--out", str(tmp_path / "eval")],
                             cwd=repo, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 

@@ -1,15 +1,15 @@
 """The wire protocol: key expressions, msgpack message schemas and error replies.
 
-Everything a client needs to talk to the services lives here, with no dependency on torch,
-PyBullet or the services themselves (``clients -> services.protocol`` is the only arrow into
-``services``). See ``docs/protocol.md``.
+Everything a client and a service need to agree on lives here: keys, messages, the array
+encoding, error codes and the Zenoh configuration. It depends on no torch, no PyBullet and
+nothing else of ours; ``clients`` and ``services`` both import it. See ``docs/protocol.md``.
 """
 
-from services.protocol.errors import ErrorCode, ProtocolError
-from services.protocol.keys import Keys, DEFAULT_PREFIX
-from services.protocol.messages import (
-    SCHEMA_VERSION,
+from protocol.errors import ErrorCode, ProtocolError
+from protocol.keys import DEFAULT_PREFIX, Keys
+from protocol.messages import (
     MAX_BATCH,
+    SCHEMA_VERSION,
     decode,
     decode_array,
     encode,

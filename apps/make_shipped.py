@@ -1,6 +1,6 @@
 """Train the shipped pose skills and write them to ``skills/shipped/``.
 
-    .venv/bin/python -m skills.make_shipped [--epochs 1500]
+    .venv/bin/python -m apps.make_shipped [--epochs 1500]
 
 The files are committed, so a fresh clone serves them without training; this script is how
 they were made (its settings are stored in each file's metadata).
@@ -17,7 +17,7 @@ import torch
 from models import save_model, success_rate, train
 from skills.pose_demos import grasp_demos, pose_manifold
 
-SHIPPED = Path(__file__).resolve().parent / "shipped"
+SHIPPED = Path(__file__).resolve().parent.parent / "skills" / "shipped"
 
 
 def main(argv=None) -> int:

@@ -4,7 +4,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from services.protocol import (
+from protocol import (
     SCHEMA_VERSION,
     ErrorCode,
     Keys,

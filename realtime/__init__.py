@@ -1,5 +1,8 @@
 """Real-time scheduling for a 1 kHz loop: ``set_realtime_priority(priority)``.
 
+A leaf of the layering: standard library only, so the services, the benchmarks and a user's
+own control loop can all use it (``from realtime import set_realtime_priority``).
+
 A query round trip is 0.3-0.5 ms, but on a busy machine the scheduler can leave a woken thread
 waiting for milliseconds: every other runnable process goes first. Under SCHED_FIFO the loop's
 threads preempt ordinary ones the moment they wake. Measured here with two CPU-bound jobs on

@@ -25,9 +25,9 @@ SERVICES = {
 
 # Further subcommands living in other modules: name -> (module, help).
 EXTENSIONS = {
-    "demo": ("services.demo", "run the main job: the stack, a skill execution, a goal shift, a push"),
+    "demo": ("apps.demo", "run the main job: the stack, a skill execution, a goal shift, a push"),
     "eval": ("skills.evaluate", "reproduce the paper's studies (rsds eval lasa ...)"),
-    "train": ("services.trainer.cli", "train a skill from a demonstration file or lasa:<shape>"),
+    "train": ("apps.train", "train a skill from a demonstration file or lasa:<shape>"),
 }
 
 

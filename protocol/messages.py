@@ -14,7 +14,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from services.protocol.errors import ErrorCode, ProtocolError
+from protocol.errors import ErrorCode, ProtocolError
 
 SCHEMA_VERSION = 1
 MAX_BATCH = 10_000  # states per velocity query

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from clients import SkillClient
-from services.protocol.realtime import check_priority, priority_from_env
+from realtime import check_priority, priority_from_env
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -37,7 +37,7 @@ def test_priority_from_env_names_the_variable(monkeypatch):
 
 CHILD = """
 import os, threading
-from services.protocol.realtime import normal_priority, set_realtime_priority
+from realtime import normal_priority, set_realtime_priority
 before = os.sched_getscheduler(0)
 ok = set_realtime_priority(5)
 seen = {}
@@ -64,7 +64,7 @@ def test_fifo_is_set_inherited_by_new_threads_and_undone_by_normal_priority():
 
 
 def test_bad_priority_on_the_command_line_is_refused(zenoh_env):
-    out = subprocess.run([sys.executable, "-m", "services.cli", "serve", "skill-server", "--realtime-priority", "120"],
+    out = subprocess.run([sys.executable, "-m", "apps.cli", "serve", "skill-server", "--realtime-priority", "120"],
                          cwd=REPO, env=zenoh_env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "--realtime-priority" in out.stderr and "0 (off) to 98" in out.stderr
