@@ -13,10 +13,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 import time
 
-# `rsds serve NAME` -> module with main(argv); imported only when chosen (torch and PyBullet are slow).
+# `rsds serve NAME` -> module with main(argv); imported only when chosen (torch and PyBullet
+# are slow to import).
 SERVICES = {
     "skill-server": "services.skill_server.server",
     "sim": "services.sim.service",
@@ -26,7 +28,7 @@ SERVICES = {
 # Further subcommands living in other modules: name -> (module, help).
 EXTENSIONS = {
     "demo": ("apps.demo", "run the main job: the stack, a skill execution, a goal shift, a push"),
-    "eval": ("skills.evaluate", "reproduce the paper's studies (rsds eval lasa ...)"),
+    "eval": ("apps.eval", "reproduce the paper's studies (rsds eval lasa ...)"),
     "train": ("apps.train", "train a skill from a demonstration file or lasa:<shape>"),
 }
 
@@ -111,14 +113,16 @@ def cmd_query(args) -> int:
 
     with SkillClient(timeout=args.timeout) as client:
         client.wait_for(timeout=args.timeout)
-        xdot, version = client.velocity(args.skill, [float(v) for v in args.x], with_version=True)
-    print(json.dumps({"skill": args.skill, "model_version": version, "xdot": xdot.tolist()}))
+        reply = client.velocity_with_version(args.skill, [float(v) for v in args.x])
+    print(json.dumps({"skill": args.skill, "model_version": reply.model_version,
+                      "xdot": reply.xdot.tolist()}))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rsds", description="RSDS robot skill server over Zenoh")
-    parser.add_argument("--root", default=None, help="stack state folder (default: $RSDS_HOME or the current folder)")
+    parser.add_argument("--root", default=None,
+                        help="stack state folder (default: $RSDS_HOME or the current folder)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("up", help="run the services of compose.yaml under supervisor")
@@ -162,8 +166,6 @@ def main(argv: list[str] | None = None) -> int:
     split = 2 if argv[:1] == ["--root"] else 0
     if len(argv) > split and argv[split] in EXTENSIONS:
         if split:
-            import os
-
             os.environ["RSDS_HOME"] = argv[1]
         module = importlib.import_module(EXTENSIONS[argv[split]][0])
         return _run(lambda: module.main(argv[split + 1:]))

@@ -21,7 +21,7 @@ from services.launcher import Stack
 
 # The default scene: start at home, a goal to the side with the hand turned 90 deg about the
 # tool axis, then a shift to a second goal; a 30 N push while moving.
-GOAL_A = Pose((0.45, 0.25, 0.35), (1.0, 0.0, 0.0, 0.0))
+GOAL_A = Pose((0.45, 0.25, 0.35), Pose.HAND_DOWN)
 GOAL_B = Pose((0.50, -0.20, 0.30), (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0))
 SHIFT_AFTER = 1.0  # s of execution
 PUSH_AFTER = 2.2  # s
@@ -60,7 +60,8 @@ def run(args) -> dict:
         try:
             skills = {s.name: s for s in client.skills()}
             skill = args.skill if args.skill in skills else "geodesic"
-            print(f"skills: {', '.join(f'{n} (v{s.model_version}, {s.manifold})' for n, s in skills.items())}")
+            hosted = (f"{n} (v{s.model_version}, {s.manifold})" for n, s in skills.items())
+            print(f"skills: {', '.join(hosted)}")
             client.reset()
             time.sleep(0.2)
             snapshots = {"start": client.camera(480, 360)}
@@ -123,8 +124,9 @@ def _pictures(out: Path, snapshots: dict, rec: dict, goal_a: Pose, goal_b: Pose)
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
     ax.legend(fontsize=8)
     ax.set_title("tool path")
-    goal = np.where((t >= SHIFT_AFTER)[:, None], np.array(goal_b.position), np.array(goal_a.position))
-    q_goal = np.where((t >= SHIFT_AFTER)[:, None], np.array(goal_b.orientation), np.array(goal_a.orientation))
+    shifted = (t >= SHIFT_AFTER)[:, None]
+    goal = np.where(shifted, np.array(goal_b.position), np.array(goal_a.position))
+    q_goal = np.where(shifted, np.array(goal_b.orientation), np.array(goal_a.orientation))
     dots = np.clip(np.abs(np.sum(measured[:, 3:] * q_goal, axis=1)), 0, 1)
     errors = [("position error [mm]", np.linalg.norm(measured[:, :3] - goal, axis=1) * 1e3, 10.0),
               ("orientation error [deg]", np.degrees(2 * np.arccos(dots)), 2.0)]
@@ -133,8 +135,11 @@ def _pictures(out: Path, snapshots: dict, rec: dict, goal_a: Pose, goal_b: Pose)
         axe.plot(t, np.maximum(err, 1e-2), label=label)
         axe.axhline(tol, color="green", ls="--", lw=0.8, label="tolerance")
         axe.axvline(SHIFT_AFTER, color="gray", ls=":", label="goal shift")
-        axe.axvspan(PUSH_AFTER, PUSH_AFTER + PUSH_DURATION, color="orange", alpha=0.3, label="30 N push")
-        axe.set_xlabel("execution time [s]"), axe.set_yscale("log"), axe.set_title(label + " to the current goal")
+        axe.axvspan(PUSH_AFTER, PUSH_AFTER + PUSH_DURATION, color="orange", alpha=0.3,
+                    label="30 N push")
+        axe.set_xlabel("execution time [s]")
+        axe.set_yscale("log")
+        axe.set_title(label + " to the current goal")
         axe.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "path_and_errors.png", dpi=110)
@@ -148,8 +153,10 @@ def print_table(summary: dict) -> None:
         ("success", summary["success"]),
         ("final position error", f"{summary['final_position_error_mm']:.2f} mm"),
         ("final orientation error", f"{summary['final_orientation_error_deg']:.2f} deg"),
-        ("time to converge", f"{summary['duration_s']:.2f} s (sim), {summary['wall_time_s']:.2f} s (wall)"),
-        ("peak commanded jerk", f"{summary['peak_jerk_linear_m_s3']:.1f} m/s^3, {summary['peak_jerk_angular_rad_s3']:.1f} rad/s^3"),
+        ("time to converge",
+         f"{summary['duration_s']:.2f} s (sim), {summary['wall_time_s']:.2f} s (wall)"),
+        ("peak commanded jerk", f"{summary['peak_jerk_linear_m_s3']:.1f} m/s^3, "
+                                f"{summary['peak_jerk_angular_rad_s3']:.1f} rad/s^3"),
         ("model version", summary["model_version"]),
     ]
     width = max(len(k) for k, _ in rows)
@@ -161,10 +168,12 @@ def print_table(summary: dict) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="rsds demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--skill", default="grasp", help="skill to execute (falls back to geodesic)")
+    parser.add_argument("--skill", default="grasp",
+                        help="skill to execute (falls back to geodesic)")
     parser.add_argument("--out", default="out/demo")
     parser.add_argument("--timeout", type=float, default=30.0, help="execution timeout, s")
-    parser.add_argument("--keep", action="store_true", help="leave a stack the demo started running")
+    parser.add_argument("--keep", action="store_true",
+                        help="leave a stack the demo started running")
     parser.add_argument("--root", default=None, help="stack state folder")
     args = parser.parse_args(argv)
     summary = run(args)

@@ -15,7 +15,8 @@ from pathlib import Path
 import torch
 
 from models import save_model, success_rate, train
-from skills.pose_demos import grasp_demos, pose_manifold
+from models.manifolds import pose_manifold
+from skills.pose_demos import grasp_demos
 
 SHIPPED = Path(__file__).resolve().parent.parent / "skills" / "shipped"
 
@@ -32,10 +33,11 @@ def main(argv=None) -> int:
                   lr_decay_epoch=int(args.epochs * 2 / 3), seed=args.seed, validation=demos[-1:],
                   progress=True)
     rate = success_rate(model, n_starts=200, seed=0, radius=0.3)
-    model.metadata.update({"skill": "grasp", "version": 1, "description":
-                           "grasp approach: down onto the object, turning 90 deg about the tool axis",
-                           "train_seconds": time.time() - t0, "success_rate_200": float(rate),
-                           "demos": "skills.pose_demos.grasp_demos(seed=%d), 9 train + 1 held out" % args.seed})
+    model.metadata.update({
+        "skill": "grasp", "version": 1,
+        "description": "grasp approach: down onto the object, turning 90 deg about the tool axis",
+        "train_seconds": time.time() - t0, "success_rate_200": float(rate),
+        "demos": f"skills.pose_demos.grasp_demos(seed={args.seed}), 9 train + 1 held out"})
     SHIPPED.mkdir(exist_ok=True)
     save_model(model, SHIPPED / "grasp.rsds")
     print(f"wrote {SHIPPED / 'grasp.rsds'}: success {rate:.3f}, {time.time() - t0:.0f} s")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 from services.trainer.demofile import DemoFileError, load_demos
 
@@ -37,19 +38,31 @@ def _setting(text: str) -> tuple[str, object]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rsds train", description=__doc__.splitlines()[0])
+    # The help texts are the library's own (one definition of the kinds and the settings);
+    # importing models costs the torch import, a few seconds, on every `rsds train`.
+    from models import MODEL_KINDS, TrainSettings
+
+    helps = TrainSettings.fields_help()
+    epilog = "training settings (models.TrainSettings; the trainer's own in docs/trainer.md):\n"
+    epilog += "\n".join(f"  {name:<20} {text}" for name, text in helps.items())
+    p = argparse.ArgumentParser(prog="rsds train", description=__doc__.splitlines()[0],
+                                epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("skill", help="skill name the new model is served under")
     p.add_argument("--demos", required=True, help="a demonstration file (.npz) or lasa:<shape>")
-    p.add_argument("--manifold", default=None, help="override the file's manifold, e.g. S2 or R3xS3")
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None)
-    p.add_argument("--method", default=None, help="rsds | euclidean_flow | projected_euclidean_flow")
-    p.add_argument("--samples-per-demo", type=int, default=None)
-    p.add_argument("--set", dest="settings", action="append", type=_setting, default=[], metavar="KEY=VALUE",
-                   help="any trainer setting (docs/trainer.md), VALUE as JSON; repeatable")
-    p.add_argument("--radius", type=float, default=1.0, help="lasa: geodesic radius of the shape (rad)")
+    p.add_argument("--manifold", default=None,
+                   help="override the file's manifold, e.g. S2 or R3xS3")
+    p.add_argument("--epochs", type=int, default=None, help=helps["epochs"])
+    p.add_argument("--lr", type=float, default=None, help=helps["lr"])
+    p.add_argument("--method", default=None, help="model kind: " + " | ".join(MODEL_KINDS))
+    p.add_argument("--samples-per-demo", type=int, default=None, help=helps["samples_per_demo"])
+    p.add_argument("--set", dest="settings", action="append", type=_setting, default=[],
+                   metavar="KEY=VALUE",
+                   help="any trainer setting (below, docs/trainer.md), VALUE as JSON; repeatable")
+    p.add_argument("--radius", type=float, default=1.0,
+                   help="lasa: geodesic radius of the shape (rad)")
     p.add_argument("--subsample", type=int, default=10, help="lasa: keep every k-th sample")
-    p.add_argument("--timeout", type=float, default=None, help="give up waiting after this many s (the job goes on)")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="give up waiting after this many s (the job goes on)")
     p.add_argument("--no-wait", action="store_true", help="print the job id and return")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -62,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.demos.startswith("lasa:"):
-            manifold, demos = lasa_demos(args.demos[5:], radius=args.radius, subsample=args.subsample)
+            manifold, demos = lasa_demos(args.demos[5:], radius=args.radius,
+                                         subsample=args.subsample)
         else:
             manifold, demos = load_demos(args.demos)
     except (DemoFileError, ValueError, KeyError) as exc:
@@ -97,12 +111,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _follow(job, *, quiet: bool, timeout: float | None) -> None:
     """Show the job's progress until it ends (or ``timeout`` s pass)."""
-    import time
-
     from tqdm import tqdm
 
     deadline = None if timeout is None else time.monotonic() + timeout
-    bar = None if quiet else tqdm(total=job.progress().epochs or None, unit="epoch", desc=job.skill, file=sys.stderr)
+    bar = None if quiet else tqdm(total=job.progress().epochs or None, unit="epoch",
+                                  desc=job.skill, file=sys.stderr)
     try:
         for p in job:
             if bar is not None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -11,28 +10,22 @@ from contextlib import contextmanager
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
+if str(REPO) not in sys.path:  # run as ``python bench/<file>.py``: the repository is not on it
     sys.path.insert(0, str(REPO))
 
-from protocol.config import write_config  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from protocol.config import ENV_CONFIG, ENV_PREFIX  # noqa: E402 (needs the path set above)
+from services.launcher import private_env  # noqa: E402 (needs the path set above)
 
 
 @contextmanager
 def private_stack(*extra: list[str], skill_server: bool = True):
     """Start a skill server and the ``extra`` commands on a private Zenoh port; this process's
     environment points clients at it. Everything started is stopped on exit."""
-    tmp = Path(tempfile.mkdtemp(prefix="rsds-bench-"))
-    conf = write_config(tmp / "zenoh.json5", free_port())
-    env = dict(os.environ, RSDS_ZENOH_CONFIG=str(conf), RSDS_PREFIX="bench", PYTHONPATH=str(REPO),
-               RSDS_MODELS=str(tmp / "models"), RSDS_LOG_LEVEL="WARNING")
-    os.environ.update(RSDS_ZENOH_CONFIG=str(conf), RSDS_PREFIX="bench")
-    commands = ([[sys.executable, "-m", "apps.cli", "serve", "skill-server"]] if skill_server else []) + list(extra)
+    env = private_env(Path(tempfile.mkdtemp(prefix="rsds-bench-")), prefix="bench",
+                      log_level="WARNING")
+    os.environ.update({key: env[key] for key in (ENV_CONFIG, ENV_PREFIX)})
+    server = [sys.executable, "-m", "apps.cli", "serve", "skill-server"]
+    commands = ([server] if skill_server else []) + list(extra)
     procs = [subprocess.Popen(cmd, env=env) for cmd in commands]
     try:
         yield env

@@ -37,9 +37,9 @@ import torch
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from models import RSDS  # noqa: E402
-from models.fast import compile_field  # noqa: E402
-from models.manifolds import Euclidean, Product, Sphere  # noqa: E402
+from models import RSDS  # noqa: E402 (needs the path set above)
+from models.fast import compile_field  # noqa: E402 (needs the path set above)
+from models.manifolds import Euclidean, Product, Sphere  # noqa: E402 (needs the path set above)
 
 CASES = {
     "S2_w32": (Sphere(2), [0.0, 0.6, 0.8], 32),
@@ -67,7 +67,8 @@ def trained_looking(model: RSDS, seed: int) -> RSDS:
 
 def stats_us(seconds: list[float]) -> dict:
     a = np.asarray(seconds) * 1e6
-    return {"median_us": round(float(np.median(a)), 2), "p90_us": round(float(np.percentile(a, 90)), 2),
+    return {"median_us": round(float(np.median(a)), 2),
+            "p90_us": round(float(np.percentile(a, 90)), 2),
             "min_us": round(float(a.min()), 2), "calls": len(a)}
 
 
@@ -130,7 +131,7 @@ def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int
         singles = [pool[i:i + 1].copy() for i in range(200)]
         singles_t = [torch.from_numpy(s) for s in singles]
 
-        def slow(x):
+        def slow(x, model=model):  # this case's model (timed before the loop moves on)
             with torch.no_grad():
                 return model.velocity(x)
 
@@ -153,7 +154,7 @@ def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int
                                    "training_path": throughput(slow, xt, reps_slow)}
             if n == BATCH_SIZES[-1] and (os.cpu_count() or 1) > 1:
                 thr[name][f"N={n}"]["fast_threads2"] = throughput(
-                    lambda a: fast.velocity(a, threads=2), xb, reps_fast, cpu=False)
+                    lambda a, fast=fast: fast.velocity(a, threads=2), xb, reps_fast, cpu=False)
             thr[name][f"N={n}"]["speedup_cpu"] = round(
                 thr[name][f"N={n}"]["fast"]["states_per_s_cpu"]
                 / thr[name][f"N={n}"]["training_path"]["states_per_s_cpu"], 1)

@@ -18,11 +18,11 @@ import time
 import numpy as np
 from _stack import private_stack, realtime
 
-from clients import SkillClient  # noqa: E402
-from services.sim.remote_source import RemoteVelocitySource  # noqa: E402
-from services.skill_server.registry import SkillRegistry, builtin_skills  # noqa: E402
-from services.skill_server.server import SHIPPED  # noqa: E402
-from sim import Clock, Executor, ExecutorOptions, FunctionSource, Robot, Simulation  # noqa: E402
+from clients import SkillClient
+from services.sim.remote_source import RemoteVelocitySource
+from services.skill_server.registry import SkillRegistry, builtin_skills
+from services.skill_server.server import SHIPPED
+from sim import Clock, Executor, ExecutorOptions, FunctionSource, Robot, Simulation
 
 GOAL = np.array([0.45, 0.2, 0.35, 1.0, 0.0, 0.0, 0.0])
 
@@ -44,7 +44,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--skill", default="geodesic", help="geodesic or a shipped skill (e.g. grasp)")
+    parser.add_argument("--skill", default="geodesic",
+                        help="geodesic or a shipped skill (e.g. grasp)")
     parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
                         help="run this process and the services under SCHED_FIFO at N (needs root)")
     args = parser.parse_args(argv)
@@ -63,15 +64,16 @@ def main(argv=None) -> int:
         run_ticks(robot, inproc, local.attractor, 300)
         out = {"skill": args.skill, "repeats": args.repeats,
                "realtime_priority": args.realtime_priority if applied else 0}
-        cases = {"zenoh_skill_server": (remote, False), "zenoh_skill_server_pipelined": (remote, True),
-                 "in_process": (inproc, False)}
+        cases = {"zenoh_skill_server": (remote, False),
+                 "zenoh_skill_server_pipelined": (remote, True), "in_process": (inproc, False)}
         walls = {name: [] for name in cases}
         for _ in range(args.repeats):  # interleaved, so that outside load falls on all alike
             for name, (source, pipeline) in cases.items():
                 walls[name].append(run_ticks(robot, source, local.attractor, args.ticks, pipeline))
         for name in cases:
             wall = float(np.median(walls[name]))
-            out[name] = {"ticks": args.ticks, "median_wall_s": wall, "us_per_tick": wall / args.ticks * 1e6,
+            out[name] = {"ticks": args.ticks, "median_wall_s": wall,
+                         "us_per_tick": wall / args.ticks * 1e6,
                          "real_time_factor": args.ticks * world.time_step / wall}
     print(json.dumps(out, indent=2))
     return 0

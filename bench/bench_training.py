@@ -55,22 +55,29 @@ def parse_config(text: str) -> tuple[str, dict]:
     return name, cfg
 
 
+def _settings(cfg: dict, method: str, epochs: int):
+    """The study's TrainSettings for a configuration (skills/study.py: every sample of the
+    subsampled data, seed 0), with this process's torch threads."""
+    import torch
+
+    from models import TrainSettings
+    from skills.evaluate import trained_kind
+
+    return TrainSettings(method=trained_kind(method), epochs=epochs, lr=cfg["lr"],
+                         lr_decay_epoch=cfg["lr_decay_epoch"], seed=0, samples_per_demo=None,
+                         num_threads=torch.get_num_threads())
+
+
 def time_epochs(shape: str, method: str, cfg: dict, epochs: int) -> dict:
     """Wall time of the first ``epochs`` epochs of a configuration, extrapolated to all of them
     (per-epoch cost is constant: full batch, fixed data); no metrics (the model is unfinished)."""
-    import torch
-
-    from skills.evaluate import _library
+    import models
     from skills.lasa import load_shape
 
     skill = load_shape(shape, subsample=cfg["subsample"])
-    base = "euclidean_flow" if method == "projected_euclidean_flow" else method
     stamps = []
-    _library().train(skill.train_demos, skill.manifold, method=base, epochs=epochs,
-                     lr=cfg["lr"], lr_decay_epoch=cfg["lr_decay_epoch"], seed=0,
-                     dtype=torch.float64, progress=True, samples_per_demo=None,
-                     num_threads=torch.get_num_threads(),
-                     callback=lambda e, loss: stamps.append(time.perf_counter()))
+    models.train(skill.train_demos, skill.manifold, _settings(cfg, method, epochs),
+                 progress=True, callback=lambda e, loss: stamps.append(time.perf_counter()))
     per_epoch = (stamps[-1] - stamps[0]) / max(len(stamps) - 1, 1)
     return {"shape": shape, "method": method, **cfg, "timed_epochs": epochs,
             "s_per_epoch": round(per_epoch, 4),
@@ -78,22 +85,13 @@ def time_epochs(shape: str, method: str, cfg: dict, epochs: int) -> dict:
 
 
 def run_one(shape: str, method: str, cfg: dict, n_starts: int) -> dict:
-    import torch
-
-    from skills.evaluate import _as_projected, _library, evaluate_model
+    from skills.evaluate import as_projected, evaluate_model, train_model
     from skills.lasa import load_shape
 
     skill = load_shape(shape, subsample=cfg["subsample"])
-    base = "euclidean_flow" if method == "projected_euclidean_flow" else method
-    start = time.perf_counter()
-    model = _library().train(skill.train_demos, skill.manifold, method=base,
-                             epochs=cfg["epochs"], lr=cfg["lr"],
-                             lr_decay_epoch=cfg["lr_decay_epoch"], seed=0,
-                             dtype=torch.float64, progress=True, samples_per_demo=None,
-                             num_threads=torch.get_num_threads())
-    train_s = time.perf_counter() - start
-    if base != method:
-        model = _as_projected(model)
+    model, train_s = train_model(skill, _settings(cfg, method, cfg["epochs"]), progress=True)
+    if model.kind != method:
+        model = as_projected(model)
     start = time.perf_counter()
     row, _ = evaluate_model(model, skill, n_starts=n_starts)
     return {"shape": shape, "method": method, **cfg, "train_time_s": round(train_s, 2),
@@ -105,12 +103,13 @@ def run_one(shape: str, method: str, cfg: dict, n_starts: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from models import MODEL_KINDS
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--shapes", nargs="+", default=["WShape"])
     parser.add_argument("--configs", nargs="+", type=parse_config,
                         default=[parse_config(c) for c in CONFIGS])
-    parser.add_argument("--methods", nargs="+", default=["rsds"],
-                        choices=["rsds", "euclidean_flow", "projected_euclidean_flow"])
+    parser.add_argument("--methods", nargs="+", default=["rsds"], choices=MODEL_KINDS)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--n-starts", type=int, default=1000)
     parser.add_argument("--time-only-above", type=int, default=None, metavar="EPOCHS",

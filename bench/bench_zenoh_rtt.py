@@ -20,9 +20,10 @@ import time
 import numpy as np
 from _stack import REPO, private_stack, realtime
 
-from clients import SkillClient  # noqa: E402
+from clients import SkillClient
 
 PERIOD = 1e-3  # s
+ECHO_KEY = "bench/echo"  # no key of the protocol (protocol/keys.py): only the echo answers
 
 
 def paced(fn, seconds: float) -> tuple[np.ndarray, int]:
@@ -48,8 +49,9 @@ def paced(fn, seconds: float) -> tuple[np.ndarray, int]:
 
 def summary(rtts: np.ndarray, missed: int) -> dict:
     ms = rtts * 1e3
-    return {"queries": int(len(ms)), "p50_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
-            "max_ms": float(ms.max()), "mean_ms": float(ms.mean()), "missed_deadlines": int(missed)}
+    return {"queries": int(len(ms)), "p50_ms": float(np.median(ms)),
+            "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
+            "mean_ms": float(ms.mean()), "missed_deadlines": int(missed)}
 
 
 def interleaved(cases: dict, seconds: float, block: float = 1.0) -> dict:
@@ -75,7 +77,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     applied = realtime(args.realtime_priority)
 
-    with private_stack([sys.executable, str(REPO / "bench" / "echo_server.py"), "bench/echo"]), \
+    with private_stack([sys.executable, str(REPO / "bench" / "echo_server.py"), ECHO_KEY]), \
             SkillClient(timeout=1.0) as client:
         client.wait_for(timeout=120)
         session = client.session
@@ -83,7 +85,7 @@ def main(argv=None) -> int:
         payload = x.tobytes()
         deadline = time.monotonic() + 30
         while True:
-            replies = list(session.get("bench/echo", payload=payload, timeout=1.0))
+            replies = list(session.get(ECHO_KEY, payload=payload, timeout=1.0))
             if replies and replies[0].ok is not None:
                 break
             if time.monotonic() > deadline:
@@ -91,7 +93,7 @@ def main(argv=None) -> int:
             time.sleep(0.1)
 
         def echo():
-            for reply in session.get("bench/echo", payload=payload, timeout=1.0):
+            for reply in session.get(ECHO_KEY, payload=payload, timeout=1.0):
                 assert reply.ok is not None
 
         def velocity():
@@ -100,7 +102,8 @@ def main(argv=None) -> int:
         paced(echo, args.warmup)
         paced(velocity, args.warmup)
         results = interleaved({"echo": echo, "skill_velocity": velocity}, args.seconds)
-    results["p50_ratio_velocity_over_echo"] = results["skill_velocity"]["p50_ms"] / results["echo"]["p50_ms"]
+    results["p50_ratio_velocity_over_echo"] = (results["skill_velocity"]["p50_ms"]
+                                               / results["echo"]["p50_ms"])
     results["skill"] = args.skill
     results["realtime_priority"] = args.realtime_priority if applied else 0
     results["seconds_each"] = args.seconds

@@ -25,7 +25,6 @@ def main(key: str) -> int:
         set_realtime_priority(priority)
     with zenoh.open(zenoh_config(role="service")) as session:
         queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(1024))
-        token = session.liveliness().declare_token(f"{key}/alive")
         channel = queryable.handler
 
         def serve():
@@ -35,14 +34,14 @@ def main(key: str) -> int:
                 except zenoh.ZError:
                     return
                 try:
-                    query.reply(query.key_expr, query.payload.to_bytes() if query.payload is not None else b"")
+                    payload = query.payload.to_bytes() if query.payload is not None else b""
+                    query.reply(query.key_expr, payload)
                 finally:
                     query.drop()
 
         worker = threading.Thread(target=serve, daemon=True)
         worker.start()
         stop.wait()
-        token.undeclare()
         queryable.undeclare()
         worker.join(2)
     return 0

@@ -4,7 +4,7 @@
     .venv/bin/python bench/reeval_success.py out/eval_lasa_all/models/*_rsds_s*.rsds
 
 Same starts, schedule and criterion as ``models.success_rate`` (1000 uniform starts, seed 0,
-``models.evaluate.default_schedule``, ``skills.metrics.converged``), integrated through the
+``models.evaluate.default_schedule``, ``models.evaluate.converged``), integrated through the
 served fast path (``models.fast``), which equals the training path (tests/models/test_fast.py).
 """
 
@@ -15,9 +15,8 @@ import time
 import torch
 
 import models
-from models.evaluate import default_schedule
+from models.evaluate import converged, default_schedule
 from models.fast import compile_field
-from skills.metrics import converged
 
 for path in sys.argv[1:]:
     t0 = time.time()

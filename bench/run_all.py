@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+RT = ["--realtime-priority", "20"]  # the SCHED_FIFO priority of the *_rt runs
 
 BENCHES = {
     "inference": ["bench_inference.py"],
@@ -22,10 +23,10 @@ BENCHES = {
     "lockstep_zenoh_geodesic": ["bench_lockstep_zenoh.py", "--skill", "geodesic"],
     # the same under SCHED_FIFO (client and services; needs root or CAP_SYS_NICE, else it
     # reports realtime_priority 0 and measures normal scheduling)
-    "zenoh_rtt_geodesic_rt": ["bench_zenoh_rtt.py", "--skill", "geodesic", "--realtime-priority", "20"],
-    "zenoh_rtt_grasp_rt": ["bench_zenoh_rtt.py", "--skill", "grasp", "--realtime-priority", "20"],
-    "lockstep_zenoh_grasp_rt": ["bench_lockstep_zenoh.py", "--skill", "grasp", "--realtime-priority", "20"],
-    "lockstep_zenoh_geodesic_rt": ["bench_lockstep_zenoh.py", "--skill", "geodesic", "--realtime-priority", "20"],
+    "zenoh_rtt_geodesic_rt": ["bench_zenoh_rtt.py", "--skill", "geodesic", *RT],
+    "zenoh_rtt_grasp_rt": ["bench_zenoh_rtt.py", "--skill", "grasp", *RT],
+    "lockstep_zenoh_grasp_rt": ["bench_lockstep_zenoh.py", "--skill", "grasp", *RT],
+    "lockstep_zenoh_geodesic_rt": ["bench_lockstep_zenoh.py", "--skill", "geodesic", *RT],
     "training": ["bench_training.py"],
 }
 QUICK = {**{k: ["--seconds", "2"] for k in BENCHES if k.startswith("zenoh_rtt")},
@@ -34,7 +35,8 @@ QUICK = {**{k: ["--seconds", "2"] for k in BENCHES if k.startswith("zenoh_rtt")}
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="shorter runs (a smoke test of the benchmarks)")
+    parser.add_argument("--quick", action="store_true",
+                        help="shorter runs (a smoke test of the benchmarks)")
     parser.add_argument("--only", nargs="*", choices=sorted(BENCHES), help="a subset")
     args = parser.parse_args(argv)
     failed = 0
@@ -42,7 +44,8 @@ def main(argv=None) -> int:
         script, *rest = BENCHES[name]
         if not (HERE / script).exists():
             continue
-        cmd = [sys.executable, str(HERE / script), *rest, *(QUICK.get(name, []) if args.quick else [])]
+        quick = QUICK.get(name, []) if args.quick else []
+        cmd = [sys.executable, str(HERE / script), *rest, *quick]
         out = subprocess.run(cmd, capture_output=True, text=True)
         try:
             start = out.stdout.index("{")

@@ -2,7 +2,9 @@
 
     from clients import SkillClient
     with SkillClient() as client:
-        xdot = client.velocity("geodesic", [0.4, 0.1, 0.3, 1, 0, 0, 0])
+        x = [0.4, 0.1, 0.3, 1, 0, 0, 0]  # metres and a quaternion (x, y, z, w)
+        xdot = client.velocity("geodesic", x)  # an array like x
+        reply = client.velocity_with_version("geodesic", x)  # .xdot and .model_version
 
 Imports no torch and no PyBullet.
 """
@@ -17,7 +19,7 @@ from clients.errors import (
 )
 from clients.pose import Pose
 from clients.robot import Execution, Feedback, Result
-from clients.skill_client import SkillClient, SkillInfo, SkillSummary
+from clients.skill_client import SkillClient, SkillInfo, SkillSummary, VersionedVelocity
 from clients.training import Progress, TrainingCanceled, TrainingFailed, TrainingJob
 
 __all__ = [
@@ -38,4 +40,5 @@ __all__ = [
     "TrainingCanceled",
     "TrainingFailed",
     "TrainingJob",
+    "VersionedVelocity",
 ]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from protocol import ErrorCode
+
 
 class RSDSError(Exception):
     """Base of every error the client raises."""
@@ -30,15 +32,24 @@ class RemoteError(RSDSError, RuntimeError):
     """The service failed while handling a valid request (a bug on its side); it keeps serving."""
 
 
+# The exception for each protocol error code (protocol/errors.py); a code this client does
+# not know (a newer service) is the service's failure.
+_EXCEPTIONS: dict[ErrorCode, type[RSDSError]] = {
+    ErrorCode.NOT_FOUND: SkillNotFound,
+    ErrorCode.MALFORMED: InvalidRequest,
+    ErrorCode.UNSUPPORTED_VERSION: InvalidRequest,
+    ErrorCode.INVALID_ARGUMENT: InvalidRequest,
+    ErrorCode.BUSY: ServiceUnavailable,
+    ErrorCode.UNAVAILABLE: ServiceUnavailable,
+    ErrorCode.TIMEOUT: RequestTimeout,
+    ErrorCode.INTERNAL: RemoteError,
+}
+
+
 def error_for(code: str, message: str) -> RSDSError:
-    """The exception for an error reply's code."""
-    cls = {
-        "not_found": SkillNotFound,
-        "malformed": InvalidRequest,
-        "unsupported_version": InvalidRequest,
-        "invalid_argument": InvalidRequest,
-        "busy": ServiceUnavailable,
-        "unavailable": ServiceUnavailable,
-        "timeout": RequestTimeout,
-    }.get(code, RemoteError)
+    """The exception for an error reply's code (as ``protocol.parse_error`` returns it)."""
+    try:
+        cls = _EXCEPTIONS[ErrorCode(code)]
+    except ValueError:
+        cls = RemoteError
     return cls(f"[{code}] {message}")

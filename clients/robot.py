@@ -10,6 +10,7 @@ import numpy as np
 
 from clients.errors import RequestTimeout
 from clients.pose import Pose, as_pose
+from clients.transport import Transport
 from protocol import decode, decode_array
 
 TERMINAL = ("succeeded", "aborted", "canceled")
@@ -31,8 +32,9 @@ class Feedback:
 
     @classmethod
     def from_msg(cls, msg: dict) -> "Feedback":
-        return cls(msg["goal_id"], msg["status"], Pose.from_array(msg["pose"]), Pose.from_array(msg["goal"]),
-                   float(msg["position_error"]), float(msg["orientation_error"]), float(msg["duration"]),
+        return cls(msg["goal_id"], msg["status"], Pose.from_array(msg["pose"]),
+                   Pose.from_array(msg["goal"]), float(msg["position_error"]),
+                   float(msg["orientation_error"]), float(msg["duration"]),
                    msg.get("model_version"), str(msg.get("reason", "")))
 
 
@@ -60,17 +62,22 @@ class Result:
     @classmethod
     def from_msg(cls, msg: dict) -> "Result":
         records = {k: decode_array(v, k).copy() for k, v in (msg.get("records") or {}).items()}
-        return cls(msg["goal_id"], msg["status"], str(msg.get("reason", "")), float(msg["position_error"]),
+        return cls(msg["goal_id"], msg["status"], str(msg.get("reason", "")),
+                   float(msg["position_error"]),
                    float(msg["orientation_error"]), float(msg["duration"]), float(msg["wall_time"]),
-                   Pose.from_array(msg["pose"]), float(msg["peak_jerk_linear"]), float(msg["peak_jerk_angular"]),
+                   Pose.from_array(msg["pose"]), float(msg["peak_jerk_linear"]),
+                   float(msg["peak_jerk_angular"]),
                    msg.get("model_version"), records)
 
 
 class Execution:
-    """A running skill execution. Made by `SkillClient.execute`; do not build one yourself."""
+    """A running skill execution. Made by `SkillClient.execute`; do not build one yourself.
 
-    def __init__(self, client, robot: str, goal_id: str, skill: str):
-        self._client = client
+    ``transport``: the client's `clients.transport.Transport`.
+    """
+
+    def __init__(self, transport: Transport, robot: str, goal_id: str, skill: str):
+        self._transport = transport
         self.robot = robot
         self.goal_id = goal_id
         self.skill = skill
@@ -78,9 +85,9 @@ class Execution:
         self._feedback: Feedback | None = None
         self._final: dict | None = None
         self.history: list[Feedback] = []
-        key = client.keys.goal(robot, goal_id, "feedback")
-        self._sub = client.session.declare_subscriber(key, self._on_feedback)
-        client._track(self)
+        key = transport.keys.goal(robot, goal_id, "feedback")
+        self._sub = transport.session.declare_subscriber(key, self._on_feedback)
+        transport.track(self)
 
     def _on_feedback(self, sample) -> None:
         # Zenoh thread: decode and store only.
@@ -107,27 +114,30 @@ class Execution:
 
     def shift_goal(self, goal: Pose) -> None:
         """Move the goal of the running execution; the motion bends toward it smoothly."""
-        self._client._request(self._client.keys.goal(self.robot, self.goal_id, "shift"),
-                              {"goal": as_pose(goal).as_array().tolist()})
+        goal_values = as_pose(goal).as_array().tolist()
+        self._transport.request(self._goal_key("shift"), {"goal": goal_values})
 
     def cancel(self) -> None:
-        self._client._request(self._client.keys.goal(self.robot, self.goal_id, "cancel"), {})
+        self._transport.request(self._goal_key("cancel"), {})
+
+    def _goal_key(self, leaf: str) -> str:
+        return self._transport.keys.goal(self.robot, self.goal_id, leaf)
 
     def result(self, timeout: float | None = None, *, records: bool = False) -> Result:
         """Wait for the end (at most ``timeout`` s, default: forever) and return the result."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        key = self._client.keys.goal(self.robot, self.goal_id, "result")
+        key = self._goal_key("result")
         while True:
             with self._cond:
                 self._cond.wait_for(lambda: self._final is not None, 0.25)
                 final = self._final
             if final is None:  # a lost feedback sample must not hang us: ask now and then
-                msg = self._client._request(key, {})
+                msg = self._transport.request(key, {})
                 if msg["status"] in TERMINAL:
                     final = msg
             if final is not None:
                 if records:
-                    final = self._client._request(key, {"records": True}, timeout=10.0)
+                    final = self._transport.request(key, {"records": True}, timeout=10.0)
                 self.close()
                 return Result.from_msg(final)
             if deadline is not None and time.monotonic() > deadline:
@@ -140,7 +150,7 @@ class Execution:
                 sub.undeclare()
             except Exception:
                 pass
-        self._client._untrack(self)
+        self._transport.untrack(self)
 
 
 def state_from_msg(msg: dict) -> dict:

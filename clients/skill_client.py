@@ -11,11 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from clients.errors import InvalidRequest, RequestTimeout, RSDSError, ServiceUnavailable, error_for
+from clients.errors import InvalidRequest, RSDSError, ServiceUnavailable
 from clients.pose import as_pose
 from clients.robot import Execution, state_from_msg
 from clients.training import Progress, TrainingJob, demos_message, manifold_spec
-from protocol import Keys, decode, decode_array, encode, encode_with_array, parse_error
+from clients.transport import Transport, check_timeout
+from protocol import Keys, decode_array, encode_with_array
 from protocol.config import key_prefix, zenoh_config
 from protocol.keys import check_name
 
@@ -45,6 +46,14 @@ class SkillInfo:
     metadata: dict
 
 
+@dataclass(frozen=True)
+class VersionedVelocity:
+    """A velocity reply with the version of the model that computed it."""
+
+    xdot: np.ndarray  # the shape of the states asked about
+    model_version: int
+
+
 class SkillClient:
     """Connects to the RSDS services over Zenoh.
 
@@ -59,10 +68,11 @@ class SkillClient:
 
     def __init__(self, *, endpoint: str | None = None, config: str | None = None,
                  prefix: str | None = None, timeout: float = DEFAULT_TIMEOUT):
-        self.timeout = _check_timeout(timeout)
-        self.keys = Keys(prefix or key_prefix())
-        self._session = zenoh.open(zenoh_config(role="client", endpoint=endpoint, path=config))
-        self._open: set = set()  # executions and jobs holding subscribers, closed with us
+        check_timeout(timeout)  # before a session is opened for nothing
+        keys = Keys(prefix or key_prefix())
+        session = zenoh.open(zenoh_config(role="client", endpoint=endpoint, path=config))
+        self._transport = Transport(session, keys, timeout)
+        self._request = self._transport.request
         self._velocity_keys: dict[str, str] = {}  # skill name -> its velocity key
 
     # -- lifetime -----------------------------------------------------------------------
@@ -73,20 +83,21 @@ class SkillClient:
         self.close()
 
     def close(self) -> None:
-        for item in list(self._open):
-            item.close()  # undeclare callback subscribers first, or the session hangs at exit
-        if not self._session.is_closed():
-            self._session.close()
-
-    def _track(self, item) -> None:
-        self._open.add(item)
-
-    def _untrack(self, item) -> None:
-        self._open.discard(item)
+        """Close every open execution and training job, then the session."""
+        self._transport.close()
 
     @property
     def session(self) -> zenoh.Session:
-        return self._session
+        return self._transport.session
+
+    @property
+    def keys(self) -> Keys:
+        return self._transport.keys
+
+    @property
+    def timeout(self) -> float:
+        """The default timeout in seconds of every call."""
+        return self._transport.timeout
 
     # -- skills -------------------------------------------------------------------------
     def skills(self, *, timeout: float | None = None) -> list[SkillSummary]:
@@ -95,7 +106,8 @@ class SkillClient:
         best: dict[str, SkillSummary] = {}
         for msg in replies:
             for s in msg.get("skills", []):
-                item = SkillSummary(str(s["name"]), int(s["model_version"]), str(s["manifold"]), int(s["ambient_dim"]))
+                item = SkillSummary(str(s["name"]), int(s["model_version"]), str(s["manifold"]),
+                                    int(s["ambient_dim"]))
                 if item.name not in best or item.model_version > best[item.name].model_version:
                     best[item.name] = item
         return [best[n] for n in sorted(best)]
@@ -104,18 +116,23 @@ class SkillClient:
         msg = self._request(self.keys.info(_skill_name(name)), {}, timeout)
         return SkillInfo(
             name=msg["skill"], model_version=int(msg["model_version"]), manifold=msg["manifold"],
-            manifold_name=msg["manifold_name"], ambient_dim=int(msg["ambient_dim"]), dim=int(msg["dim"]),
+            manifold_name=msg["manifold_name"], ambient_dim=int(msg["ambient_dim"]),
+            dim=int(msg["dim"]),
             attractor=decode_array(msg["attractor"], "attractor").copy(), kind=msg["kind"],
             metadata=dict(msg.get("metadata", {})),
         )
 
-    def velocity(self, name: str, x, *, timeout: float | None = None, with_version: bool = False):
+    def velocity(self, name: str, x, *, timeout: float | None = None) -> np.ndarray:
         """Desired velocity of skill ``name`` at state(s) ``x``.
 
         x: (n,) or (N, n) array of ambient coordinates (for a pose: metres and a unit
-        quaternion (x, y, z, w)). Returns an array of the same shape; with ``with_version``,
-        ``(xdot, model_version)``.
+        quaternion (x, y, z, w)). Returns an array of the same shape.
         """
+        return self.velocity_with_version(name, x, timeout=timeout).xdot
+
+    def velocity_with_version(self, name: str, x, *,
+                              timeout: float | None = None) -> VersionedVelocity:
+        """Like :meth:`velocity`, with the version of the model that computed it (one query)."""
         key = self._velocity_keys.get(name) if isinstance(name, str) else None
         if key is None:  # checked once per name: this call may run at 1 kHz
             key = self.keys.velocity(_skill_name(name))
@@ -125,9 +142,10 @@ class SkillClient:
         msg = self._request(key, encode_with_array({}, "x", states), timeout)
         xdot = decode_array(msg["xdot"], "xdot")
         if xdot.shape != states.shape:
-            raise RSDSError(f"server answered shape {xdot.shape} for states of shape {states.shape}")
+            raise RSDSError(f"server answered shape {xdot.shape} for states of shape "
+                            f"{states.shape}")
         xdot = xdot.reshape(np.shape(x)) if np.ndim(x) == 1 else xdot.copy()
-        return (xdot, int(msg["model_version"])) if with_version else xdot
+        return VersionedVelocity(xdot, int(msg["model_version"]))
 
     # -- robot ----------------------------------------------------------------------------
     def execute(self, skill: str, goal, *, timeout: float = 30.0, robot: str = "panda",
@@ -140,37 +158,44 @@ class SkillClient:
         execution on the same robot is preempted (it ends CANCELED).
         """
         pose = as_pose(goal)
-        msg = {"skill": _skill_name(skill), "goal": pose.as_array().tolist(), "timeout": float(timeout),
-               "position_tolerance": float(position_tolerance),
+        msg = {"skill": _skill_name(skill), "goal": pose.as_array().tolist(),
+               "timeout": float(timeout), "position_tolerance": float(position_tolerance),
                "orientation_tolerance": float(orientation_tolerance)}
         if clock is not None:
             msg["clock"] = clock
-        reply = self._request(self.keys.robot(_robot_name(robot), "execute"), msg)
-        return Execution(self, robot, reply["goal_id"], skill)
+        reply = self._request(self._robot_key(robot, "execute"), msg)
+        return Execution(self._transport, robot, reply["goal_id"], skill)
 
-    def perturb(self, force, torque=(0.0, 0.0, 0.0), duration: float = 0.2, *, robot: str = "panda") -> None:
+    def perturb(self, force, torque=(0.0, 0.0, 0.0), duration: float = 0.2, *,
+                robot: str = "panda") -> None:
         """Push the hand with a world-frame force (N) and torque (Nm) for ``duration`` s."""
-        self._request(self.keys.robot(_robot_name(robot), "perturb"),
+        self._request(self._robot_key(robot, "perturb"),
                       {"force": _floats(force, 3, "force"), "torque": _floats(torque, 3, "torque"),
                        "duration": float(duration)})
 
     def state(self, *, robot: str = "panda") -> dict:
-        """The robot's newest state: pose (Pose), twist (6,), joint positions and velocities, time."""
-        return state_from_msg(self._request(self.keys.robot(_robot_name(robot), "state"), {}))
+        """The robot's newest state: pose (Pose), twist (6,), joint positions and velocities,
+        time."""
+        return state_from_msg(self._request(self._robot_key(robot, "state"), {}))
 
     def reset(self, joints=None, *, robot: str = "panda") -> dict:
         """Home posture (or ``joints``, 7 values in rad); a running execution is canceled."""
         msg = {} if joints is None else {"joints": _floats(joints, 7, "joints")}
-        return state_from_msg(self._request(self.keys.robot(_robot_name(robot), "reset"), msg, timeout=10.0))
+        reply = self._request(self._robot_key(robot, "reset"), msg, timeout=10.0)
+        return state_from_msg(reply)
 
     def camera(self, width: int = 320, height: int = 240, *, robot: str = "panda") -> np.ndarray:
         """An RGB snapshot (height, width, 3) uint8 of the simulated scene."""
-        msg = self._request(self.keys.robot(_robot_name(robot), "camera"),
+        msg = self._request(self._robot_key(robot, "camera"),
                             {"width": int(width), "height": int(height)}, timeout=10.0)
         return decode_array(msg["image"], "image").copy()
 
+    def _robot_key(self, robot: str, leaf: str) -> str:
+        return self.keys.robot(_robot_name(robot), leaf)
+
     # -- training -------------------------------------------------------------------------
-    def train(self, name: str, demos, *, manifold, timeout: float = 30.0, **settings) -> TrainingJob:
+    def train(self, name: str, demos, *, manifold, timeout: float = 30.0,
+              **settings) -> TrainingJob:
         """Submit a training job for skill ``name`` to the trainer; returns a TrainingJob.
 
         demos: a list of (positions (T, n), velocities (T, n)) pairs in ambient coordinates
@@ -181,12 +206,12 @@ class SkillClient:
         queue raises ServiceUnavailable. When the job succeeds the skill servers host the
         new version (``job.result()`` returns it).
         """
-        msg = {"skill": _skill_name(name), "manifold": manifold_spec(manifold), "demos": demos_message(demos),
-               "settings": settings}
+        msg = {"skill": _skill_name(name), "manifold": manifold_spec(manifold),
+               "demos": demos_message(demos), "settings": settings}
         reply = self._request(self.keys.train(), msg, timeout)
-        first = Progress(reply["job"], str(reply["status"]), 0, int(reply["settings"]["epochs"]), None, None,
-                         f"queued at position {reply.get('position', 0)}")
-        return TrainingJob(self, reply["job"], reply["skill"], reply["trainer"], first)
+        first = Progress(reply["job"], str(reply["status"]), 0, int(reply["settings"]["epochs"]),
+                         None, None, f"queued at position {reply.get('position', 0)}")
+        return TrainingJob(self._transport, reply["job"], reply["skill"], reply["trainer"], first)
 
     def job(self, job: str, *, timeout: float | None = None) -> Progress:
         """The newest progress of a training job, by id (e.g. one submitted elsewhere)."""
@@ -200,11 +225,12 @@ class SkillClient:
     def services(self, *, timeout: float | None = None) -> dict[str, list[str]]:
         """Live services by name (from their liveliness tokens): {service: [instance, ...]}."""
         out: dict[str, list[str]] = {}
-        for reply in self._session.liveliness().get(self.keys.alive_any(), timeout=self._timeout(timeout)):
+        timeout = self._transport.timeout_or_default(timeout)
+        for reply in self.session.liveliness().get(self.keys.alive_any(), timeout=timeout):
             if reply.ok is None:
                 continue
-            parts = str(reply.ok.key_expr).split("/")
-            out.setdefault(parts[-2], []).append(parts[-1])
+            key = str(reply.ok.key_expr)  # <prefix>/alive/<service>/<instance>
+            out.setdefault(self.keys.name_at(key, 1), []).append(self.keys.name_at(key, 2))
         return out
 
     def wait_for(self, *services: str, timeout: float = 30.0) -> None:
@@ -219,44 +245,6 @@ class SkillClient:
             if time.monotonic() > deadline:
                 raise ServiceUnavailable(f"not alive after {timeout:.0f} s: {', '.join(missing)}")
             time.sleep(0.1)
-
-    # -- transport ----------------------------------------------------------------------
-    def _timeout(self, timeout: float | None) -> float:
-        return self.timeout if timeout is None else _check_timeout(timeout)
-
-    def _request(self, key: str, msg: dict | bytes, timeout: float | None = None, *, every: bool = False):
-        """One query (a message, or its encoded payload); the first successful reply (or all
-        of them with ``every``)."""
-        payload = msg if isinstance(msg, bytes) else encode(msg)
-        target = zenoh.QueryTarget.ALL if every else zenoh.QueryTarget.BEST_MATCHING
-        replies = self._session.get(key, payload=payload, timeout=self._timeout(timeout), target=target)
-        oks, errors = [], []
-        for reply in replies:
-            if reply.ok is not None:
-                try:
-                    oks.append(decode(reply.ok.payload.to_bytes()))
-                except ValueError as exc:
-                    errors.append(RSDSError(f"unreadable reply from {key}: {exc}"))
-                    continue
-                if not every:
-                    break
-            else:
-                errors.append(error_for(*parse_error(reply.err.payload.to_bytes())))
-        if every:
-            if not oks and errors and not all(isinstance(e, RequestTimeout) for e in errors):
-                raise errors[0]
-            return oks
-        if oks:
-            return oks[0]
-        if errors:
-            raise errors[0]
-        raise ServiceUnavailable(f"no service answers {key}")
-
-
-def _check_timeout(timeout) -> float:
-    if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not (0 < timeout < 3600):
-        raise InvalidRequest(f"timeout must be a number of seconds in (0, 3600), got {timeout!r}")
-    return float(timeout)
 
 
 def _checked_name(kind: str, name: str) -> str:
@@ -280,7 +268,8 @@ def _floats(values, n: int, what: str) -> list[float]:
     except (TypeError, ValueError):
         raise InvalidRequest(f"{what} must be {n} numbers") from None
     if a.shape != (n,) or not np.isfinite(a).all():
-        raise InvalidRequest(f"{what} must be {n} finite numbers, got {np.asarray(values).tolist()!r}")
+        raise InvalidRequest(f"{what} must be {n} finite numbers, "
+                             f"got {np.asarray(values).tolist()!r}")
     return a.tolist()
 
 

@@ -21,6 +21,7 @@ import numpy as np
 import zenoh
 
 from clients.errors import InvalidRequest, RequestTimeout, RSDSError, ServiceUnavailable
+from clients.transport import Transport
 from protocol import decode, encode_array
 
 TERMINAL = ("succeeded", "failed", "canceled")
@@ -60,7 +61,8 @@ class Progress:
     def from_msg(cls, msg: dict) -> "Progress":
         loss, eta = msg.get("loss"), msg.get("eta_s")
         version = msg.get("model_version")
-        return cls(str(msg["job"]), str(msg["status"]), int(msg.get("epoch") or 0), int(msg.get("epochs") or 0),
+        return cls(str(msg["job"]), str(msg["status"]), int(msg.get("epoch") or 0),
+                   int(msg.get("epochs") or 0),
                    None if loss is None else float(loss), None if eta is None else float(eta),
                    str(msg.get("message", "")), None if version is None else int(version))
 
@@ -69,11 +71,12 @@ class TrainingJob:
     """A submitted training job. Made by `SkillClient.train`; do not build one yourself.
 
     Follows the job's progress publications and its trainer's liveliness token: if the
-    trainer dies, the job ends ``failed``.
+    trainer dies, the job ends ``failed``. ``transport``: the client's
+    `clients.transport.Transport`.
     """
 
-    def __init__(self, client, job: str, skill: str, trainer: str, first: Progress):
-        self._client = client
+    def __init__(self, transport: Transport, job: str, skill: str, trainer: str, first: Progress):
+        self._transport = transport
         self.id = job
         self.skill = skill
         self.trainer = trainer
@@ -81,14 +84,14 @@ class TrainingJob:
         self._latest = first
         self._events: queue.Queue[Progress] = queue.Queue()
         self._events.put(first)
-        keys = client.keys
-        self._progress_key = keys.train_progress(job)
-        self._subs = [client.session.declare_subscriber(self._progress_key, self._on_progress)]
-        token = keys.alive("trainer", trainer)
-        self._subs.append(client.session.liveliness().declare_subscriber(token, self._on_trainer))
-        client._track(self)
-        # The token may have gone before we subscribed: look once.
-        if not any(r.ok is not None for r in client.session.liveliness().get(token, timeout=client.timeout)):
+        session = transport.session
+        self._progress_key = transport.keys.train_progress(job)
+        self._trainer_token = transport.keys.alive("trainer", trainer)
+        liveliness = session.liveliness()
+        self._subs = [session.declare_subscriber(self._progress_key, self._on_progress),
+                      liveliness.declare_subscriber(self._trainer_token, self._on_trainer)]
+        transport.track(self)
+        if not transport.alive(self._trainer_token):  # it may have gone before we subscribed
             self._trainer_gone()
 
     # -- events (Zenoh threads: decode and store only) -------------------------------------
@@ -162,15 +165,15 @@ class TrainingJob:
 
     def cancel(self) -> Progress:
         """Cancel the job (a queued job never starts; a running worker is killed)."""
-        msg = self._client._request(self._client.keys.train_cancel(self.id), {}, 10.0)
+        msg = self._transport.request(self._transport.keys.train_cancel(self.id), {}, 10.0)
         self._update(Progress.from_msg(msg))
         return self._latest
 
     def _poll(self) -> None:
         try:
-            msg = self._client._request(self._progress_key, {}, None)
+            msg = self._transport.request(self._progress_key, {}, None)
         except ServiceUnavailable:  # no trainer answers for the job any more
-            if not self.done and not self._trainer_alive():
+            if not self.done and not self._transport.alive(self._trainer_token):
                 self._trainer_gone()
             return
         except RSDSError:
@@ -180,10 +183,6 @@ class TrainingJob:
         except (KeyError, TypeError, ValueError):
             pass
 
-    def _trainer_alive(self) -> bool:
-        token = self._client.keys.alive("trainer", self.trainer)
-        return any(r.ok is not None for r in self._client.session.liveliness().get(token, timeout=self._client.timeout))
-
     def close(self) -> None:
         subs, self._subs = self._subs, []
         for sub in subs:
@@ -191,7 +190,7 @@ class TrainingJob:
                 sub.undeclare()
             except Exception:
                 pass
-        self._client._untrack(self)
+        self._transport.untrack(self)
 
     def __repr__(self) -> str:
         p = self._latest
@@ -214,17 +213,21 @@ def manifold_spec(manifold) -> dict:
         for part in manifold.split("x"):
             m = _FACTOR.match(part.strip())
             if not m:
-                raise InvalidRequest(f"manifold {manifold!r}: use names like 'S2', 'R3', 'R3xS3' or a spec dict")
-            factors.append({"type": "euclidean" if m.group(1) == "R" else "sphere", "dim": int(m.group(2))})
+                raise InvalidRequest(f"manifold {manifold!r}: use names like 'S2', 'R3', 'R3xS3' "
+                                     "or a spec dict")
+            kind = "euclidean" if m.group(1) == "R" else "sphere"
+            factors.append({"type": kind, "dim": int(m.group(2))})
         return factors[0] if len(factors) == 1 else {"type": "product", "factors": factors}
-    raise InvalidRequest(f"manifold must be a spec dict, a name like 'S2' or have spec(); got {type(manifold).__name__}")
+    raise InvalidRequest("manifold must be a spec dict, a name like 'S2' or have spec(); "
+                         f"got {type(manifold).__name__}")
 
 
 def demos_message(demos) -> list[dict]:
     """The wire form of demonstrations: a list of (positions (T, n), velocities (T, n)) pairs
     or {positions, velocities} maps. Only the form is checked here; the trainer checks the rest."""
     if isinstance(demos, tuple) and len(demos) == 2 and np.ndim(demos[0]) == 2:
-        raise InvalidRequest("demos must be a list of (positions, velocities) pairs; wrap a single pair in a list")
+        raise InvalidRequest("demos must be a list of (positions, velocities) pairs; "
+                             "wrap a single pair in a list")
     try:
         items = list(demos)
     except TypeError:
@@ -238,6 +241,7 @@ def demos_message(demos) -> list[dict]:
             x = np.ascontiguousarray(np.asarray(x, dtype=np.float64))
             v = np.ascontiguousarray(np.asarray(v, dtype=np.float64))
         except (TypeError, ValueError):
-            raise InvalidRequest(f"demonstration {i} must be a (positions, velocities) pair of numeric arrays") from None
+            raise InvalidRequest(f"demonstration {i} must be a (positions, velocities) pair "
+                                 "of numeric arrays") from None
         out.append({"positions": encode_array(x), "velocities": encode_array(v)})
     return out

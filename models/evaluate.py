@@ -90,10 +90,18 @@ def success_rate(model, n_starts: int = 1000, seed: int = 0, dt: float | None = 
     with torch.no_grad(), torch_threads(num_threads):
         for _ in range(steps):
             x = m.projx(m.expmap(x, dt * model.velocity(x)))
-        on = model.manifold.projx(x)
-        d = model.manifold.dist(on, model.attractor.expand_as(on))
-        # a state off the manifold has not reached the attractor on it
-        off = (x - on).norm(dim=-1) > tol
-        ok = (d < tol) & ~off & torch.isfinite(x).all(-1)
+        ok = converged(model, x, tol)
+        d = model.manifold.dist(model.manifold.projx(x), model.attractor.expand_as(x))
     rate = ok.double().mean().item()
     return (rate, x0, d) if return_final else rate
+
+
+def converged(model, x: torch.Tensor, tol: float) -> torch.Tensor:
+    """(N,) bool: the states x (N, n) that are within ``tol`` of the attractor on the manifold,
+    finite, and no further than ``tol`` off it (a state off the manifold, as an unprojected
+    EuclideanFlow's, has not reached the attractor on it).  The success criterion."""
+    m = model.manifold
+    on = m.projx(x)
+    d = m.dist(on, model.attractor.expand_as(on))
+    off = (x - on).norm(dim=-1) > tol
+    return (d < tol) & ~off & torch.isfinite(x).all(-1)

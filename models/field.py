@@ -34,7 +34,8 @@ def goal_factor(r: torch.Tensor, goal_radius: float) -> torch.Tensor:
 
 
 class RBFMagnitude(nn.Module):
-    """k(x) = speed * exp(kappa(x)),  kappa = kappa_max * tanh(sum_i w_i exp(-(d(x,c_i)/s_i)^2) / kappa_max).
+    """k(x) = speed * exp(kappa(x)),
+    kappa = kappa_max * tanh(sum_i w_i exp(-(d(x, c_i) / s_i)^2) / kappa_max).
 
     The tanh keeps kappa within +-kappa_max (so k within speed * exp(+-kappa_max)), and far
     from every centre kappa -> 0, so k -> speed (the typical demonstrated speed).  ``dist`` is

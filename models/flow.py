@@ -48,7 +48,7 @@ class EtaMLP(nn.Module):
         sizes = [n + 1] + [width] * hidden_layers + [n]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
             bound = 1.0 / fan_in**0.5  # torch.nn.Linear's default initialisation
             w = (torch.rand(fan_out, fan_in, generator=generator, dtype=dtype) * 2 - 1) * bound
             b = (torch.rand(fan_out, generator=generator, dtype=dtype) * 2 - 1) * bound
@@ -79,7 +79,7 @@ def mlp_jvp(ws, bs, z, t, dz):
     h = torch.addmm(t * ws[0][:, n] + bs[0], z, w0) if z.ndim == 2 else \
         z @ w0 + (t * ws[0][:, n] + bs[0])
     dh = None if dz is None else dz @ w0
-    for w, b in zip(ws[1:], bs[1:]):
+    for w, b in zip(ws[1:], bs[1:], strict=True):
         a = torch.tanh(h)
         wt = w.T
         if dh is not None:

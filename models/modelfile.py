@@ -32,6 +32,7 @@ FORMAT = "rsds-model"
 FORMAT_VERSION = 1
 MAX_FILE_BYTES = 64 * 1024 * 1024
 _DTYPES = {"float32": (torch.float32, "<f4"), "float64": (torch.float64, "<f8")}
+_DTYPE_NAMES = {torch_dtype: name for name, (torch_dtype, _) in _DTYPES.items()}
 _KEYS = {"format", "format_version", "kind", "manifold", "attractor", "hyper", "weights",
          "metadata"}
 
@@ -43,7 +44,7 @@ class ModelFileError(ValueError):
 # --- writing -----------------------------------------------------------------------------------
 def _array(t: torch.Tensor) -> dict:
     t = t.detach().cpu().contiguous()
-    name = {torch.float32: "float32", torch.float64: "float64"}.get(t.dtype)
+    name = _DTYPE_NAMES.get(t.dtype)
     if name is None:
         raise ValueError(f"cannot store a {t.dtype} array in a model file")
     data = np.ascontiguousarray(t.numpy().astype(_DTYPES[name][1], copy=False)).tobytes()
@@ -130,8 +131,8 @@ def _decode_array(entry: Any, name: str, shape: tuple[int, ...] | None = None,
     return torch.from_numpy(arr).to(torch_dtype)
 
 
-def model_from_bytes(data: bytes):
-    """Parse and validate ``.rsds`` bytes into a model; ModelFileError says what is wrong."""
+def _unpack(data) -> dict:
+    """The msgpack document of ``.rsds`` bytes, with its format checked (not yet its fields)."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise ModelFileError(f"model data must be bytes, got {type(data).__name__}")
     data = bytes(data)
@@ -159,9 +160,15 @@ def model_from_bytes(data: bytes):
                              f"(this library reads {FORMAT_VERSION})")
     if set(doc) != _KEYS:
         raise ModelFileError(f"keys {sorted(doc)} differ from {sorted(_KEYS)}")
+    return doc
+
+
+def _untrained(doc: dict):
+    """(the model that the kind, manifold, hyper-parameters and attractor define, with
+    untrained weights; the attractor as stored)."""
     kind = doc["kind"]
     if kind not in MODEL_KINDS:
-        raise ModelFileError(f"unknown model kind {kind!r}; valid kinds: {MODEL_KINDS}")
+        raise ModelFileError(f"unknown model kind {kind!r}; valid kinds: {', '.join(MODEL_KINDS)}")
     try:
         manifold = manifold_from_spec(doc["manifold"])
         hyper = validate_hyper(doc["hyper"])
@@ -170,36 +177,48 @@ def model_from_bytes(data: bytes):
         raise ModelFileError(str(exc)) from None
     if not isinstance(doc["metadata"], dict):
         raise ModelFileError("metadata must be a map")
-    att_entry = doc["attractor"]
-    dtype_name = att_entry.get("dtype") if isinstance(att_entry, dict) else None
-    attractor = _decode_array(att_entry, "attractor", (manifold.ambient_dim,))
+    attractor = _decode_array(doc["attractor"], "attractor", (manifold.ambient_dim,))
+    # stricter than ON_MANIFOLD_ATOL: a file's attractor was projected when it was written
     reason = manifold.check_point(attractor, atol=1e-6)
     if reason:
         raise ModelFileError(f"attractor is not on {manifold}: {reason}")
-    model = build_model(kind, manifold, attractor, hyper, dtype=attractor.dtype)
+    return build_model(kind, manifold, attractor, hyper, dtype=attractor.dtype), attractor
+
+
+def _load_weights(model, weights: Any, attractor: torch.Tensor) -> None:
+    """Check the weights against the model's state dict (names, shapes, the attractor's dtype)
+    and load them."""
     expected = model.state_dict()
-    weights = doc["weights"]
+    n = model.manifold.ambient_dim
+    dtype_name = _DTYPE_NAMES[attractor.dtype]
     if not isinstance(weights, dict):
         raise ModelFileError("weights must be a map")
     if "attractor" in weights:  # files written before the attractor left the state dict
         weights = dict(weights)
-        dup = _decode_array(weights.pop("attractor"), "weights['attractor']",
-                            (manifold.ambient_dim,), dtype_name)
+        dup = _decode_array(weights.pop("attractor"), "weights['attractor']", (n,), dtype_name)
         if not torch.equal(dup, attractor):
             raise ModelFileError("weights['attractor'] differs from the attractor")
     if set(weights) != set(expected):
         missing, extra = set(expected) - set(weights), set(weights) - set(expected)
-        raise ModelFileError(f"weights do not match a {kind} model with these hyper-parameters"
-                             f" (missing {sorted(missing)}, unexpected {sorted(extra)})")
+        raise ModelFileError(f"weights do not match a {model.kind} model with these "
+                             f"hyper-parameters (missing {sorted(missing)}, unexpected "
+                             f"{sorted(extra)})")
     state = {name: _decode_array(weights[name], f"weights[{name!r}]", tuple(ref.shape),
                                  dtype_name) for name, ref in expected.items()}
     model.load_state_dict(state)
     centers = model.magnitude.centers
     if centers.shape[0] and model.magnitude.manifold.check_point(centers, atol=1e-6):
         raise ModelFileError("RBF centres are not on the manifold")
+
+
+def model_from_bytes(data: bytes):
+    """Parse and validate ``.rsds`` bytes into a model; ModelFileError says what is wrong."""
+    doc = _unpack(data)
+    model, attractor = _untrained(doc)
+    _load_weights(model, doc["weights"], attractor)
     model.metadata = doc["metadata"]
     with torch.no_grad():
-        probe = torch.cat([model.attractor.unsqueeze(0), manifold.random_uniform(
+        probe = torch.cat([model.attractor.unsqueeze(0), model.manifold.random_uniform(
             4, generator=torch.Generator().manual_seed(0), dtype=model.dtype,
             center=model.attractor)])
         if not torch.isfinite(model.velocity(probe)).all():

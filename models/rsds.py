@@ -13,47 +13,33 @@ the data manifold's tangent space (and rollouts then use Exp).
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import torch
 from torch import nn
 
 from . import flow as _flow
+from ._checks import Check, boolean, int_in, number_in, one_of, optional
 from .field import RBFMagnitude, canonical_field, goal_factor, safe_normalize
-from .manifolds import Euclidean, Manifold
+from .manifolds import ON_MANIFOLD_ATOL, Euclidean, Manifold
 from .pullback import constrained_pullback, pullback_matrix, pullback_solve
 
+# The model kinds, the one list: model files, ``train``'s method, the trainer and ``rsds eval``.
+MODEL_KINDS = ("rsds", "euclidean_flow", "projected_euclidean_flow")
 
-# name: (default, validator returning a reason or None)
-def _int_in(lo, hi):
-    return lambda v: None if (isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi) \
-        else f"must be an integer in [{lo}, {hi}]"
-
-
-def _pos_float(hi=1e9, optional=False):
-    def check(v):
-        if optional and v is None:
-            return None
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) \
-            and 0 < v <= hi
-        return None if ok else f"must be a number in (0, {hi:g}]" + (" or None" if optional else "")
-    return check
-
-
-HYPER_SCHEMA: dict[str, tuple[Any, Any]] = {
-    "flow": (True, lambda v: None if isinstance(v, bool) else "must be true or false"),
-    "width": (32, _int_in(1, 1024)),
-    "hidden_layers": (3, _int_in(1, 16)),
-    "n_charts": (4, _int_in(1, 256)),
-    "steps_per_chart": (8, _int_in(1, 4096)),
-    "solver": ("euler", lambda v: None if v in _flow.SOLVERS else
-               f"must be one of {sorted(_flow.SOLVERS)}"),
-    "layer_lipschitz": (2.0, _pos_float(1e6, optional=True)),
-    "n_centers": (20, _int_in(0, 4096)),
-    "kappa_max": (3.0, _pos_float(50.0)),
-    "speed": (1.0, _pos_float()),
-    "goal_radius": (0.05, _pos_float()),
+# name: (default, check returning the reason a value is refused, or None)
+HYPER_SCHEMA: dict[str, tuple[Any, Check]] = {
+    "flow": (True, boolean),
+    "width": (32, int_in(1, 1024)),
+    "hidden_layers": (3, int_in(1, 16)),
+    "n_charts": (4, int_in(1, 256)),
+    "steps_per_chart": (8, int_in(1, 4096)),
+    "solver": ("euler", one_of(sorted(_flow.SOLVERS))),
+    "layer_lipschitz": (2.0, optional(number_in(0, 1e6))),
+    "n_centers": (20, int_in(0, 4096)),
+    "kappa_max": (3.0, number_in(0, 50.0)),
+    "speed": (1.0, number_in(0, 1e9)),
+    "goal_radius": (0.05, number_in(0, 1e9)),
 }
 
 
@@ -63,7 +49,8 @@ def validate_hyper(hyper: Any) -> dict:
         raise ValueError(f"hyper-parameters must be a dict, got {type(hyper).__name__}")
     unknown = set(hyper) - set(HYPER_SCHEMA)
     if unknown:
-        raise ValueError(f"unknown hyper-parameters {sorted(unknown)}; valid: {sorted(HYPER_SCHEMA)}")
+        raise ValueError(f"unknown hyper-parameters {sorted(unknown)}; "
+                         f"valid: {sorted(HYPER_SCHEMA)}")
     out = {}
     for name, (default, check) in HYPER_SCHEMA.items():
         value = hyper.get(name, default)
@@ -90,7 +77,7 @@ class _DiffeoField(nn.Module):
         self.flow_manifold = flow_manifold
         self.hyper = validate_hyper(hyper or {})
         attractor = torch.as_tensor(attractor, dtype=dtype).reshape(-1)
-        manifold.assert_point(attractor, atol=1e-4)
+        manifold.assert_point(attractor, atol=ON_MANIFOLD_ATOL)
         # Not in the state dict: a model file carries the attractor once, validated.
         self.register_buffer("attractor", manifold.projx(attractor), persistent=False)
         self.metadata: dict[str, Any] = {}
@@ -123,6 +110,10 @@ class _DiffeoField(nn.Module):
 
     # --- psi and its inverse --------------------------------------------------------------
     def forward(self, x) -> torch.Tensor:
+        """The module's output is the velocity; our code calls ``velocity`` / ``psi`` by name."""
+        return self.velocity(x)
+
+    def psi(self, x) -> torch.Tensor:
         """psi(x): (N, n) -> (N, n), the discrete map (identity without a flow)."""
         x = self._as_points(x)
         if self.eta is None:
@@ -180,7 +171,7 @@ class _DiffeoField(nn.Module):
     @property
     def latent_attractor(self) -> torch.Tensor:
         """y* = psi(x*), recomputed from the current weights, (n,)."""
-        return self.forward(self.attractor.unsqueeze(0))[0]
+        return self.psi(self.attractor.unsqueeze(0))[0]
 
     # --- the field ------------------------------------------------------------------------
     def latent_direction(self, x: torch.Tensor):
@@ -279,15 +270,13 @@ class EuclideanFlow(_DiffeoField):
         return self.manifold if self.projected else self.flow_manifold
 
 
-def build_model(kind: str, manifold: Manifold, attractor, hyper: dict,
-                dtype: torch.dtype = torch.float64):
-    """Construct an (untrained) model of a registered kind; ValueError lists the kinds."""
+def build_model(kind: str, manifold: Manifold, attractor, hyper: dict | None = None, *,
+                dtype: torch.dtype = torch.float64, seed: int | None = None):
+    """A model of one of ``MODEL_KINDS`` (untrained: weights from ``seed``, or left for a
+    state dict with seed=None); ValueError lists the kinds."""
+    if kind not in MODEL_KINDS:
+        raise ValueError(f"unknown model kind {kind!r}; valid kinds: {', '.join(MODEL_KINDS)}")
     if kind == "rsds":
-        return RSDS(manifold, attractor, hyper, dtype=dtype, seed=None)
-    if kind in ("euclidean_flow", "projected_euclidean_flow"):
-        return EuclideanFlow(manifold, attractor, hyper, dtype=dtype, seed=None,
-                             projected=kind == "projected_euclidean_flow")
-    raise ValueError(f"unknown model kind {kind!r}; valid kinds: {MODEL_KINDS}")
-
-
-MODEL_KINDS = ["rsds", "euclidean_flow", "projected_euclidean_flow"]
+        return RSDS(manifold, attractor, hyper, dtype=dtype, seed=seed)
+    return EuclideanFlow(manifold, attractor, hyper, dtype=dtype, seed=seed,
+                         projected=kind == "projected_euclidean_flow")

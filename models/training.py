@@ -2,196 +2,239 @@
 
 Velocity regression (paper section 4.1): minimise the mean squared ambient-coordinate error
 between the model's velocity and the demonstrated one over all (subsampled) samples, full
-batch, Adam (lr 1e-3, x0.1 after 1000 epochs, 2000 epochs by default).
+batch, Adam (lr 1e-3, x0.1 after 1000 epochs, 2000 epochs by default).  Every setting, with
+its default, range and help, is a field of ``TrainSettings``.
 """
 
 from __future__ import annotations
 
-import hashlib
-import math
+import dataclasses
 import time
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
-import numpy as np
 import torch
 
-from .field import frechet_mean, kmeans
+from ._checks import Check, boolean, int_in, number_in, one_of, optional
+from .demos import common_goal, data_hash, subsample, validate_demos
+from .evaluate import torch_threads
+from .field import kmeans
 from .manifolds import Manifold
-from .rsds import RSDS, EuclideanFlow
+from .rsds import HYPER_SCHEMA, MODEL_KINDS, build_model
 
-METHODS = {
-    "rsds": lambda m, a, hp, dtype, seed: RSDS(m, a, hp, dtype=dtype, seed=seed),
-    "euclidean_flow": lambda m, a, hp, dtype, seed: EuclideanFlow(m, a, hp, dtype=dtype,
-                                                                  seed=seed),
-    "projected_euclidean_flow": lambda m, a, hp, dtype, seed: EuclideanFlow(
-        m, a, hp, projected=True, dtype=dtype, seed=seed),
-}
+__all__ = ["TrainSettings", "train", "validate_demos", "common_goal", "LIBRARY_VERSION"]
+
 LIBRARY_VERSION = "0.1.0"
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
-def _as_array(a: Any, what: str, dtype) -> torch.Tensor:
-    try:
-        t = torch.as_tensor(np.asarray(a.detach().cpu() if isinstance(a, torch.Tensor) else a,
-                                       dtype=np.float64))
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what}: not a numeric array ({exc})") from None
-    return t.to(dtype)
+def _setting(default: Any, check: Check, help: str, *, real: bool = False):
+    """A TrainSettings field; ``real``: an int given is stored as a float."""
+    return dataclasses.field(default=default, metadata={"check": check, "help": help,
+                                                        "real": real})
 
 
-def validate_demos(demos: Any, manifold: Manifold, dtype=torch.float64, atol: float = 1e-4):
-    """[(positions (T, n), velocities (T, n))] -> list of projected tensor pairs, or ValueError."""
-    if isinstance(demos, (str, bytes)) or not isinstance(demos, Sequence) or len(demos) == 0:
-        raise ValueError("demos must be a non-empty list of (positions, velocities) pairs")
-    n = manifold.ambient_dim
-    out = []
-    for i, demo in enumerate(demos):
-        if not isinstance(demo, (tuple, list)) or len(demo) != 2:
-            raise ValueError(f"demo {i}: expected a (positions, velocities) pair")
-        x = _as_array(demo[0], f"demo {i} positions", dtype)
-        v = _as_array(demo[1], f"demo {i} velocities", dtype)
-        for name, a in (("positions", x), ("velocities", v)):
-            if a.ndim != 2 or a.shape[1] != n:
-                raise ValueError(f"demo {i} {name}: expected shape (T, {n}) for {manifold}, "
-                                 f"got {tuple(a.shape)}")
-            if not torch.isfinite(a).all():
-                raise ValueError(f"demo {i} {name}: NaN or infinite values")
-        if x.shape[0] != v.shape[0]:
-            raise ValueError(f"demo {i}: {x.shape[0]} positions but {v.shape[0]} velocities")
-        if x.shape[0] < 2:
-            raise ValueError(f"demo {i}: a single sample is not a demonstration (need >= 2)")
-        reason = manifold.check_point(x, atol=atol)
-        if reason:
-            raise ValueError(f"demo {i} positions are off {manifold}: {reason}")
-        x = manifold.projx(x)
-        reason = manifold.check_tangent(x, v, atol=atol)
-        if reason:
-            raise ValueError(f"demo {i} velocities are not tangent to {manifold}: {reason}")
-        out.append((x, manifold.proju(x, v)))
-    return out
+def _hyper(name: str, help: str, *, default: Any = "schema", none_means: str | None = None):
+    """A field that is a model hyper-parameter: its range (and default) from HYPER_SCHEMA."""
+    schema_default, check = HYPER_SCHEMA[name]
+    if none_means is not None:
+        check, help = optional(check), f"{help} (None: {none_means})"
+    return _setting(schema_default if default == "schema" else default, check, help,
+                    real=isinstance(schema_default, float))
 
 
-def _attractor(manifold: Manifold, demos, goal_tol: float | None):
-    ends = torch.stack([x[-1] for x, _ in demos])
-    goal = frechet_mean(manifold, ends, ends[0])
-    spread = manifold.dist(ends, goal.expand_as(ends))
-    extent = max(manifold.dist(x, goal.expand_as(x)).max().item() for x, _ in demos)
-    tol = goal_tol if goal_tol is not None else 0.02 * extent + 1e-9
-    worst = int(spread.argmax())
-    if spread[worst] > tol:
-        raise ValueError(f"inconsistent goals: demo {worst} ends {spread[worst].item():.3g} "
-                         f"from the common goal (tolerance {tol:.3g}); shift the demonstrations "
-                         f"to a common target first")
-    return goal, extent
+@dataclasses.dataclass(frozen=True)
+class TrainSettings:
+    """Every training setting, its default and its range; ValueError names a bad one."""
+
+    method: str = _setting("rsds", one_of(MODEL_KINDS), "model kind: " + ", ".join(MODEL_KINDS))
+    epochs: int = _setting(2000, int_in(1, 100_000), "training epochs (full-batch Adam steps)")
+    lr: float = _setting(1e-3, number_in(0, 1.0), "Adam learning rate", real=True)
+    lr_decay_epoch: int = _setting(1000, int_in(0, 1_000_000),
+                                   "epochs between learning-rate steps (0: none)")
+    lr_decay: float = _setting(0.1, number_in(0, 1.0), "factor of a learning-rate step",
+                               real=True)
+    seed: int = _setting(0, int_in(0, 2**31 - 1),
+                         "random seed of the initial weights, k-means and the checks")
+    samples_per_demo: int | None = _setting(
+        100, optional(int_in(2, 100_000)),
+        "subsample each demonstration evenly to at most this many samples (None: all)")
+    goal_tol: float | None = _setting(
+        None, optional(number_in(0, 100.0)),
+        "largest distance of a demonstration's end from the common goal "
+        "(None: 2% of the data extent)", real=True)
+    num_threads: int | None = _setting(1, optional(int_in(1, 256)),
+                                       "torch threads while training (None: torch's setting)")
+    check_invertibility: bool = _setting(
+        True, boolean, "refuse a model with a chart step that is not invertible (h Lip >= 1)")
+    dtype: str = _setting("float64", one_of(_DTYPES), "floating-point type of the weights")
+    width: int | None = _hyper("width", "hidden width of the flow's MLP", default=None,
+                               none_means="32, or 16 on manifolds of dimension >= 6")
+    hidden_layers: int = _hyper("hidden_layers", "hidden tanh layers of the flow's MLP")
+    n_charts: int = _hyper("n_charts", "charts of the dynamic chart method")
+    steps_per_chart: int = _hyper("steps_per_chart", "solver steps per chart")
+    solver: str = _hyper("solver", "chart-step solver")
+    layer_lipschitz: float | None = _hyper(
+        "layer_lipschitz", "spectral-norm bound of each MLP layer (None: no bound)")
+    kappa_max: float = _hyper("kappa_max", "bound of the RBF magnitude's exponent")
+    n_centers: int = _hyper("n_centers", "RBF centres of the magnitude (at most the samples)")
+    speed: float | None = _hyper("speed", "far-field speed", default=None,
+                                 none_means="the median demonstrated speed")
+    goal_radius: float | None = _hyper("goal_radius", "radius of the smooth stop at the goal",
+                                       default=None, none_means="5% of the data extent")
+
+    def __post_init__(self):
+        if isinstance(self.dtype, torch.dtype):  # torch.float64 is accepted for "float64"
+            object.__setattr__(self, "dtype", str(self.dtype).replace("torch.", ""))
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            reason = f.metadata["check"](value)
+            if reason is not None:
+                raise ValueError(f"setting {f.name} {reason}, got {value!r}")
+            if f.metadata["real"] and value is not None:
+                object.__setattr__(self, f.name, float(value))
+
+    @classmethod
+    def from_dict(cls, d: Any) -> "TrainSettings":
+        """Settings from a map of field names (missing ones take their defaults)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"training settings must be a map, got {type(d).__name__}")
+        _refuse_unknown(d)
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        """A JSON-able map of every field."""
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes) -> "TrainSettings":
+        _refuse_unknown(changes)
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def fields_help(cls) -> dict[str, str]:
+        """{field name: one-line help} (for command-line help and error messages)."""
+        return {f.name: f.metadata["help"] for f in dataclasses.fields(cls)}
 
 
-def _data_hash(demos) -> str:
-    h = hashlib.sha256()
-    for x, v in demos:
-        h.update(x.to(torch.float64).numpy().tobytes())
-        h.update(v.to(torch.float64).numpy().tobytes())
-    return h.hexdigest()
+def _refuse_unknown(d: dict) -> None:
+    names = {f.name for f in dataclasses.fields(TrainSettings)}
+    unknown = sorted(str(k) for k in d if k not in names)
+    if unknown:
+        raise ValueError(f"unknown training settings {unknown}; valid: {', '.join(sorted(names))}")
 
 
-def train(demos, manifold: Manifold, *, method: str = "rsds", epochs: int = 2000,
-          lr: float = 1e-3, lr_decay_epoch: int = 1000, lr_decay: float = 0.1,
-          width: int | None = None, seed: int = 0, dtype: torch.dtype = torch.float64,
+# --- training ---------------------------------------------------------------------------------
+def train(demos, manifold: Manifold, settings: TrainSettings | None = None, *,
           progress: bool = True, callback: Callable[[int, float], Any] | None = None,
-          samples_per_demo: int | None = 100, validation=None, goal_tol: float | None = None,
-          goal_radius: float | None = None, n_centers: int = 20, num_threads: int | None = 1,
-          check_invertibility: bool = True, **hyper):
+          validation=None, **overrides):
     """Train a model on demonstrations and return it (``model.metadata`` has the record).
 
     demos: list of (positions (T, n), velocities (T, n)) on ``manifold`` (arrays or tensors),
         all ending at one common goal (the attractor).
-    method: "rsds" | "euclidean_flow" | "projected_euclidean_flow".
-    width: MLP width (default 32, or 16 on manifolds of dimension >= 6 as in the paper).
-    samples_per_demo: subsample each demo evenly to at most this many samples (None: all).
+    settings: a ``TrainSettings`` (default: all defaults); ``**overrides`` replace its fields,
+        so ``train(demos, m, epochs=200)`` works.
     validation: optional held-out demos; their velocity MSE goes to the metadata.
     callback(epoch, loss): called after every epoch; returning False stops training.
-    goal_radius: radius of the smooth stop at the goal (default 5% of the data extent).
-    **hyper: other model hyper-parameters (``models.rsds.HYPER_SCHEMA``): hidden_layers,
-        n_charts, steps_per_chart, solver, layer_lipschitz, kappa_max.
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; valid methods: {sorted(METHODS)}")
+    if settings is None:
+        settings = TrainSettings()
+    if not isinstance(settings, TrainSettings):
+        raise ValueError(f"settings must be a TrainSettings, got {type(settings).__name__} "
+                         f"(TrainSettings.from_dict turns a map into one)")
+    settings = settings.replace(**overrides) if overrides else settings
     if not isinstance(manifold, Manifold):
         raise ValueError(f"manifold must be a models.manifolds.Manifold, got {manifold!r}")
-    if dtype not in (torch.float32, torch.float64):
-        raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
-    for name, value in (("epochs", epochs), ("lr_decay_epoch", lr_decay_epoch)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
-    if not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
-        raise ValueError(f"lr must be a positive number, got {lr!r}")
-    unknown = set(hyper) - {"hidden_layers", "n_charts", "steps_per_chart", "solver",
-                            "layer_lipschitz", "kappa_max", "speed"}
-    if unknown:
-        raise ValueError(f"unknown training settings {sorted(unknown)}")
-
-    old_threads = torch.get_num_threads()
-    if num_threads:
-        torch.set_num_threads(num_threads)
-    try:
-        return _train(demos, manifold, method, epochs, lr, lr_decay_epoch, lr_decay, width, seed,
-                      dtype, progress, callback, samples_per_demo, validation, goal_tol,
-                      goal_radius, n_centers, check_invertibility, hyper)
-    finally:
-        torch.set_num_threads(old_threads)
+    with torch_threads(settings.num_threads):
+        return _train(demos, manifold, settings, progress, callback, validation)
 
 
-def _train(demos, manifold, method, epochs, lr, lr_decay_epoch, lr_decay, width, seed, dtype,
-           progress, callback, samples_per_demo, validation, goal_tol, goal_radius, n_centers,
-           check_invertibility, hyper):
+def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, validation):
     t_start = time.time()
-    demos = validate_demos(demos, manifold, torch.float64)
-    goal, extent = _attractor(manifold, demos, goal_tol)
-    data_hash = _data_hash(demos)
-    if samples_per_demo:
-        picked = []
-        for x, v in demos:
-            idx = torch.linspace(0, x.shape[0] - 1, min(samples_per_demo, x.shape[0])).round()
-            idx = idx.long().unique()
-            picked.append((x[idx], v[idx]))
-        demos = picked
+    demos = validate_demos(demos, manifold)
+    goal, extent = common_goal(manifold, demos, s.goal_tol)
+    digest = data_hash(demos)
+    demos = subsample(demos, s.samples_per_demo)
+    dtype = _DTYPES[s.dtype]
     xs = torch.cat([x for x, _ in demos]).to(dtype)
     vs = torch.cat([v for _, v in demos]).to(dtype)
+    g = torch.Generator().manual_seed(s.seed)  # k-means first, then the invertibility probe
+    model = _initial_model(manifold, goal.to(dtype), extent, xs, vs, s, g)
+    history, stopped = _fit(model, xs, vs, s, progress, callback)
+    model.eval()
+    meta: dict[str, Any] = {
+        "method": s.method,
+        # "version" is the skill version, set by the model store
+        "library_version": LIBRARY_VERSION,
+        "manifold": str(manifold),
+        "epochs": s.epochs,
+        "epochs_run": len(history),
+        "stopped_early": stopped,
+        "lr": s.lr,
+        "lr_decay_epoch": s.lr_decay_epoch,
+        "seed": s.seed,
+        "dtype": s.dtype,
+        "n_demos": len(demos),
+        "n_train_samples": int(xs.shape[0]),
+        "data_sha256": digest,
+        "loss_history": history,
+        "final_loss": history[-1] if history else None,
+        "train_time_s": round(time.time() - t_start, 3),
+        "created_unix": round(time.time(), 3),
+    }
+    with torch.no_grad():
+        if validation is not None:
+            val = validate_demos(validation, manifold)
+            vx = torch.cat([x for x, _ in val]).to(dtype)
+            vv = torch.cat([v for _, v in val]).to(dtype)
+            meta["validation_velocity_mse"] = float(((model.velocity(vx) - vv) ** 2).mean())
+        if s.check_invertibility and model.eta is not None:
+            meta["max_step_lipschitz"] = _check_invertible(model, xs, extent, g)
+    model.metadata = meta
+    return model
+
+
+def _initial_model(manifold, goal, extent, xs, vs, s: TrainSettings, g: torch.Generator):
+    """The untrained model: hyper-parameters completed from the data, RBF centres by k-means
+    (on the manifold for RSDS, in R^n for the baselines)."""
     speeds = vs.norm(dim=-1)
     moving = speeds[speeds > 1e-9 * max(speeds.max().item(), 1e-300)]
     if len(moving) == 0:
         raise ValueError("all demonstrated velocities are zero")
-    hp = dict(hyper)
-    hp.setdefault("speed", float(moving.median()))
-    hp["width"] = width if width is not None else (16 if manifold.dim >= 6 else 32)
-    hp["goal_radius"] = float(goal_radius) if goal_radius is not None else 0.05 * extent
-    hp["n_centers"] = min(n_centers, xs.shape[0])
-    model = METHODS[method](manifold, goal.to(dtype), hp, dtype, seed)
-
-    # RBF centres: k-means (on the manifold for RSDS, in R^n for the baselines).
-    g = torch.Generator().manual_seed(seed)
+    hp = {name: getattr(s, name) for name in ("hidden_layers", "n_charts", "steps_per_chart",
+                                              "solver", "layer_lipschitz", "kappa_max")}
+    hp["speed"] = s.speed if s.speed is not None else float(moving.median())
+    hp["width"] = s.width if s.width is not None else (16 if manifold.dim >= 6 else 32)
+    hp["goal_radius"] = s.goal_radius if s.goal_radius is not None else 0.05 * extent
+    hp["n_centers"] = min(s.n_centers, xs.shape[0])
+    model = build_model(s.method, manifold, goal, hp, dtype=xs.dtype, seed=s.seed)
     if hp["n_centers"]:
         centers, spread = kmeans(model.magnitude.manifold, xs.to(torch.float64), hp["n_centers"],
                                  generator=g)
         with torch.no_grad():
-            model.magnitude.centers.copy_(centers.to(dtype))
-            model.magnitude.log_sigma.copy_(torch.log(spread.clamp_min(1e-3 * extent)).to(dtype))
+            model.magnitude.centers.copy_(centers.to(xs.dtype))
+            model.magnitude.log_sigma.copy_(
+                torch.log(spread.clamp_min(1e-3 * extent)).to(xs.dtype))
+    return model
 
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(lr_decay_epoch, 1), gamma=lr_decay)
+
+def _fit(model, xs, vs, s: TrainSettings, progress: bool, callback):
+    """Full-batch Adam on the velocity MSE: (loss history, stopped early by the callback)."""
+    opt = torch.optim.Adam(model.parameters(), lr=s.lr)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(s.lr_decay_epoch, 1),
+                                            gamma=s.lr_decay)
     history: list[float] = []
-    stopped = False
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=epochs, desc=f"train {method} on {manifold}", leave=False)
+        bar = tqdm(total=s.epochs, desc=f"train {s.method} on {model.manifold}", leave=False)
     try:
-        for epoch in range(epochs):
+        for epoch in range(s.epochs):
             opt.zero_grad(set_to_none=True)
             loss = ((model.velocity(xs) - vs) ** 2).mean()
             if not torch.isfinite(loss):
                 raise RuntimeError(f"training diverged at epoch {epoch} (loss {loss.item()})")
             loss.backward()
             opt.step()
-            if lr_decay_epoch:
+            if s.lr_decay_epoch:
                 sched.step()
             value = loss.item()
             history.append(value)
@@ -200,46 +243,22 @@ def _train(demos, manifold, method, epochs, lr, lr_decay_epoch, lr_decay, width,
                 if epoch % 10 == 0:
                     bar.set_postfix(loss=f"{value:.3g}")
             if callback is not None and callback(epoch, value) is False:
-                stopped = True
-                break
+                return history, True
     finally:
         if bar is not None:
             bar.close()
-    model.eval()
-    meta: dict[str, Any] = {
-        "method": method,
-        "library_version": LIBRARY_VERSION,  # "version" is the skill version (set by the model store)
-        "manifold": str(manifold),
-        "epochs": epochs,
-        "epochs_run": len(history),
-        "stopped_early": stopped,
-        "lr": lr,
-        "lr_decay_epoch": lr_decay_epoch,
-        "seed": seed,
-        "dtype": str(dtype).replace("torch.", ""),
-        "n_demos": len(demos),
-        "n_train_samples": int(xs.shape[0]),
-        "data_sha256": data_hash,
-        "loss_history": history,
-        "final_loss": history[-1] if history else None,
-        "train_time_s": round(time.time() - t_start, 3),
-        "created_unix": round(time.time(), 3),
-    }
-    with torch.no_grad():
-        if validation is not None:
-            val = validate_demos(validation, manifold, torch.float64)
-            vx = torch.cat([x for x, _ in val]).to(dtype)
-            vv = torch.cat([v for _, v in val]).to(dtype)
-            meta["validation_velocity_mse"] = float(((model.velocity(vx) - vv) ** 2).mean())
-        if check_invertibility and model.eta is not None:
-            probe = torch.cat([xs, manifold.random_uniform(
-                256, generator=g, dtype=dtype, center=model.attractor, radius=extent)])
-            lip = float(model.max_step_lipschitz(probe).max())
-            meta["max_step_lipschitz"] = lip
-            if not lip < 1.0:
-                raise RuntimeError(
-                    f"a chart step of the trained diffeomorphism is not invertible "
-                    f"(h*Lip = {lip:.3g} >= 1); retrain with a smaller layer_lipschitz "
-                    f"or more steps_per_chart")
-    model.metadata = meta
-    return model
+    return history, False
+
+
+def _check_invertible(model, xs, extent: float, g: torch.Generator) -> float:
+    """max h Lip of a chart step on the training points and 256 uniform samples; RuntimeError
+    if a step is not invertible there."""
+    probe = torch.cat([xs, model.manifold.random_uniform(
+        256, generator=g, dtype=xs.dtype, center=model.attractor, radius=extent)])
+    lip = float(model.max_step_lipschitz(probe).max())
+    if not lip < 1.0:
+        raise RuntimeError(
+            f"a chart step of the trained diffeomorphism is not invertible "
+            f"(h*Lip = {lip:.3g} >= 1); retrain with a smaller layer_lipschitz "
+            f"or more steps_per_chart")
+    return lip

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import zenoh
 
+from protocol.keys import DEFAULT_PREFIX
+
 ENV_CONFIG = "RSDS_ZENOH_CONFIG"
 ENV_PREFIX = "RSDS_PREFIX"
 DEFAULT_CONFIG = Path(__file__).with_name("zenoh.json5")
@@ -21,7 +23,8 @@ def config_path() -> Path:
 
 
 def key_prefix() -> str:
-    return os.environ.get(ENV_PREFIX, "rsds")
+    """The key prefix in force: ``$RSDS_PREFIX`` if set, else ``DEFAULT_PREFIX``."""
+    return os.environ.get(ENV_PREFIX, DEFAULT_PREFIX)
 
 
 def zenoh_config(*, role: str = "service", endpoint: str | None = None,
@@ -35,7 +38,8 @@ def zenoh_config(*, role: str = "service", endpoint: str | None = None,
         raise ValueError(f"role must be 'service' or 'client', got {role!r}")
     path = Path(path) if path is not None else config_path()
     if not path.is_file():
-        raise FileNotFoundError(f"Zenoh config {path} does not exist (set {ENV_CONFIG} to a json5 file)")
+        raise FileNotFoundError(f"Zenoh config {path} does not exist "
+                                f"(set {ENV_CONFIG} to a json5 file)")
     conf = zenoh.Config.from_file(str(path))
     if endpoint is not None:
         if not isinstance(endpoint, str) or not re.match(r"^[a-z]+/.+:\d+$", endpoint):

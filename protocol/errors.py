@@ -15,6 +15,9 @@ class ErrorCode(str, enum.Enum):
     BUSY = "busy"  # a queue is full; retry later
     UNAVAILABLE = "unavailable"  # a peer the service needs is not there
     INTERNAL = "internal"  # a bug on the serving side; the service keeps serving
+    # Never sent by a service: Zenoh's own error reply when no answer came in time
+    # (``parse_error`` maps it), so that a client can map every error reply by code.
+    TIMEOUT = "timeout"
 
 
 class ProtocolError(ValueError):

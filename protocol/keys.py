@@ -1,4 +1,5 @@
-"""Zenoh key expressions, in one place (DESIGN.md section 3).
+"""Zenoh key expressions, in one place: every key of every process is built here
+(docs/protocol.md lists them).
 
 All keys live under one prefix (default ``rsds``), so several robots or labs can share one Zenoh
 network by choosing different prefixes.
@@ -72,6 +73,9 @@ class Keys:
     def train_progress(self, job: str) -> str:
         return f"{self.prefix}/train/{check_name('job', job)}/progress"
 
+    def train_any_progress(self) -> str:
+        return f"{self.prefix}/train/*/progress"
+
     def train_cancel(self, job: str) -> str:
         return f"{self.prefix}/train/{check_name('job', job)}/cancel"
 
@@ -93,7 +97,8 @@ class Keys:
 
     # liveliness
     def alive(self, service: str, instance: str) -> str:
-        return f"{self.prefix}/alive/{check_name('service', service)}/{check_name('instance', instance)}"
+        service, instance = check_name("service", service), check_name("instance", instance)
+        return f"{self.prefix}/alive/{service}/{instance}"
 
     def alive_any(self, service: str | None = None) -> str:
         if service is None:
@@ -101,6 +106,7 @@ class Keys:
         return f"{self.prefix}/alive/{check_name('service', service)}/*"
 
     def name_at(self, key: str, index: int) -> str:
-        """The chunk at ``index`` after the prefix, e.g. the skill of ``rsds/skill/<s>/velocity``."""
+        """The chunk at ``index`` after the prefix (the skill of ``rsds/skill/<s>/velocity``
+        at 1)."""
         rest = str(key)[len(self.prefix) + 1 :]
         return rest.split("/")[index]

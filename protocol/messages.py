@@ -37,25 +37,29 @@ def encode_array(a: np.ndarray) -> dict:
 def decode_array(obj: Any, field: str = "array") -> np.ndarray:
     """Decode ``{dtype, shape, data}``; raise ProtocolError(MALFORMED) naming the field."""
     if not isinstance(obj, dict):
-        raise ProtocolError(ErrorCode.MALFORMED, f"{field}: expected an array map {{dtype, shape, data}}")
+        raise ProtocolError(ErrorCode.MALFORMED,
+                            f"{field}: expected an array map {{dtype, shape, data}}")
     dtype, shape, data = obj.get("dtype"), obj.get("shape"), obj.get("data")
     if dtype not in _DTYPES:
         raise ProtocolError(
-            ErrorCode.MALFORMED, f"{field}: dtype {dtype!r} not allowed; use one of {sorted(_DTYPES)}"
+            ErrorCode.MALFORMED,
+            f"{field}: dtype {dtype!r} not allowed; use one of {sorted(_DTYPES)}",
         )
     if (
         not isinstance(shape, (list, tuple))
         or len(shape) > 8
         or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape)
     ):
-        raise ProtocolError(ErrorCode.MALFORMED, f"{field}: shape must be a list of non-negative ints")
+        raise ProtocolError(ErrorCode.MALFORMED,
+                            f"{field}: shape must be a list of non-negative ints")
     if not isinstance(data, (bytes, bytearray)):
         raise ProtocolError(ErrorCode.MALFORMED, f"{field}: data must be bytes")
     expected = math.prod(shape) * np.dtype(_DTYPES[dtype]).itemsize
     if len(data) != expected:
         raise ProtocolError(
             ErrorCode.MALFORMED,
-            f"{field}: {len(data)} bytes do not fit dtype {dtype} and shape {list(shape)} ({expected} bytes)",
+            f"{field}: {len(data)} bytes do not fit dtype {dtype} and shape {list(shape)} "
+            f"({expected} bytes)",
         )
     return np.frombuffer(data, dtype=_DTYPES[dtype]).reshape(shape)
 
@@ -96,7 +100,8 @@ def decode(payload: bytes | bytearray | memoryview, required: tuple[str, ...] = 
     try:
         msg = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several types; all mean the same thing here
-        raise ProtocolError(ErrorCode.MALFORMED, f"payload is not valid msgpack ({type(exc).__name__})") from None
+        raise ProtocolError(ErrorCode.MALFORMED,
+                            f"payload is not valid msgpack ({type(exc).__name__})") from None
     if not isinstance(msg, dict):
         raise ProtocolError(ErrorCode.MALFORMED, "payload must be a msgpack map")
     v = msg.get("v")
@@ -126,7 +131,7 @@ def parse_error(payload: bytes) -> tuple[str, str]:
         pass
     text = bytes(payload).decode("utf-8", "replace")
     if text.strip().lower() == "timeout":
-        return "timeout", "the request timed out"
+        return ErrorCode.TIMEOUT.value, "the request timed out"
     return ErrorCode.INTERNAL.value, text
 
 
@@ -137,10 +142,12 @@ def get_float(msg: dict, field: str, *, default: float | None = None, low: float
     if value is None:
         raise ProtocolError(ErrorCode.MALFORMED, f"missing field: {field}")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProtocolError(ErrorCode.MALFORMED, f"{field} must be a number, got {type(value).__name__}")
+        raise ProtocolError(ErrorCode.MALFORMED,
+                            f"{field} must be a number, got {type(value).__name__}")
     value = float(value)
     if not math.isfinite(value) or not (low <= value <= high):
-        raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"{field}={value} must be finite and in [{low}, {high}]")
+        raise ProtocolError(ErrorCode.INVALID_ARGUMENT,
+                            f"{field}={value} must be finite and in [{low}, {high}]")
     return value
 
 

@@ -29,8 +29,10 @@ MAX_PRIORITY = 98  # 99 is left to the kernel's own watchdogs
 
 def check_priority(priority) -> int:
     """A SCHED_FIFO priority 1-98, or 0 for normal scheduling; ValueError otherwise."""
-    if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= MAX_PRIORITY:
-        raise ValueError(f"real-time priority must be an integer from 0 (off) to {MAX_PRIORITY}, got {priority!r}")
+    integer = isinstance(priority, int) and not isinstance(priority, bool)
+    if not integer or not 0 <= priority <= MAX_PRIORITY:
+        raise ValueError("real-time priority must be an integer from 0 (off) to "
+                         f"{MAX_PRIORITY}, got {priority!r}")
     return priority
 
 
@@ -42,7 +44,8 @@ def priority_from_env(default: int = 0) -> int:
     try:
         return check_priority(int(text))
     except ValueError:
-        raise ValueError(f"RSDS_REALTIME_PRIORITY={text!r}: expected an integer from 0 (off) to {MAX_PRIORITY}") from None
+        raise ValueError(f"RSDS_REALTIME_PRIORITY={text!r}: expected an integer from 0 (off) "
+                         f"to {MAX_PRIORITY}") from None
 
 
 def set_realtime_priority(priority: int) -> bool:
@@ -51,13 +54,15 @@ def set_realtime_priority(priority: int) -> bool:
     refusal (no permission, not Linux) is logged and leaves the scheduling as it was."""
     priority = check_priority(priority)
     if not hasattr(os, "sched_setscheduler"):
-        log.warning("real-time priority %d not set: this platform has no sched_setscheduler", priority)
+        log.warning("real-time priority %d not set: this platform has no sched_setscheduler",
+                    priority)
         return False
     policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
     try:
         os.sched_setscheduler(0, policy, os.sched_param(priority))
     except OSError as exc:
-        log.warning("real-time priority %d not set (%s): run as root or grant CAP_SYS_NICE", priority, exc.strerror)
+        log.warning("real-time priority %d not set (%s): run as root or grant CAP_SYS_NICE",
+                    priority, exc.strerror)
         return False
     if priority:
         log.info("running under SCHED_FIFO priority %d", priority)

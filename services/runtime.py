@@ -41,15 +41,17 @@ def add_realtime_argument(parser) -> None:
         try:
             return check_priority(int(text))
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer from 0 (off) to {MAX_PRIORITY}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected an integer from 0 (off) to {MAX_PRIORITY}, "
+                                             f"got {text!r}") from None
 
     try:
         default = priority_from_env()
     except ValueError as exc:
         parser.error(str(exc))
     parser.add_argument("--realtime-priority", type=priority, default=default, metavar="N",
-                        help="run under SCHED_FIFO at priority N (1-98) for a 1 kHz loop; needs root "
-                             "or CAP_SYS_NICE (default: $RSDS_REALTIME_PRIORITY or 0, off)")
+                        help="run under SCHED_FIFO at priority N (1-98) for a 1 kHz loop; "
+                             "needs root or CAP_SYS_NICE (default: $RSDS_REALTIME_PRIORITY or 0, "
+                             "off)")
 
 
 def instance_id() -> str:
@@ -110,13 +112,15 @@ def answer(query: zenoh.Query, handler: Handler) -> None:
 class QueryWorker:
     """A queryable whose queries a dedicated thread answers, one at a time, in arrival order.
 
-    A subclass may override ``_run`` to drain the channel its own way (``handler`` None)."""
+    A subclass may override ``_answer`` to reply its own way (e.g. several replies to one
+    query), or ``_run`` to drain the channel its own way (``handler`` None)."""
 
-    def __init__(self, session: zenoh.Session, key: str, handler: Handler | None, *, complete: bool = False,
-                 capacity: int = 4096, name: str | None = None):
+    def __init__(self, session: zenoh.Session, key: str, handler: Handler | None, *,
+                 complete: bool = False, capacity: int = 4096, name: str | None = None):
         self.key = key
         self._handler = handler
-        self._queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity), complete=complete)
+        self._queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity),
+                                                    complete=complete)
         self._channel = self._queryable.handler
         self._thread = threading.Thread(target=self._run, name=name or f"query:{key}", daemon=True)
         self._thread.start()
@@ -127,7 +131,10 @@ class QueryWorker:
                 query = self._channel.recv()
             except zenoh.ZError:  # channel closed: the queryable was undeclared
                 return
-            answer(query, self._handler)
+            self._answer(query)
+
+    def _answer(self, query: zenoh.Query) -> None:
+        answer(query, self._handler)
 
     def close(self, timeout: float = 2.0) -> None:
         try:
@@ -158,7 +165,8 @@ class Service:
         """Declare the liveliness token: call once every queryable is declared, so that a peer
         that sees the token finds the service answering (``wait`` does it if not yet done)."""
         if self._token is None:
-            self._token = self.session.liveliness().declare_token(self.keys.alive(self.name, self.instance))
+            key = self.keys.alive(self.name, self.instance)
+            self._token = self.session.liveliness().declare_token(key)
             log.info("%s %s ready", self.name, self.instance)
 
     def __exit__(self, *exc) -> None:

@@ -4,17 +4,11 @@ Pure numpy + pybullet + ruckig; imports neither `services` nor `models`. See doc
 """
 
 from .clock import Pacer
-from .executor import (
-                       Clock,
-                       ExecutionStatus,
-                       Executor,
-                       ExecutorOptions,
-                       Feedback,
-                       Records,
-                       Workspace,
-                       validate_goal,
-)
+from .execution import Clock, ExecutionStatus, ExecutorOptions, Feedback
+from .executor import Executor
+from .goal import Workspace, validate_goal
 from .impedance import Gains
+from .records import Records
 from .reference import Limits, ReferenceStatus
 from .robot import Robot
 from .source import FunctionSource, ThreadedSource, VelocitySource

@@ -15,6 +15,8 @@ from .world import HOME_JOINTS, RobotState, Simulation
 __all__ = ["Robot"]
 
 _ZERO_TWIST = np.zeros(6)
+_DEFAULT_GAINS = Gains()  # frozen dataclasses, so one instance serves every default
+_DEFAULT_LIMITS = Limits()
 
 
 class Robot:
@@ -26,7 +28,8 @@ class Robot:
     never act in free motion, only when the robot is held or pushed away from its reference.
     """
 
-    def __init__(self, sim: Simulation, *, gains: Gains = Gains(), limits: Limits = Limits(),
+    def __init__(self, sim: Simulation, *, gains: Gains = _DEFAULT_GAINS,
+                 limits: Limits = _DEFAULT_LIMITS,
                  home_joints: np.ndarray = HOME_JOINTS, follow_window_m: float = 0.01,
                  follow_window_rad: float = 0.05) -> None:
         self.sim = sim

@@ -14,8 +14,9 @@ The protocol has two calls so that a blocking function and an asynchronous netwo
                         up to `timeout` seconds (0: never blocks) for one to arrive.
 
 The executor calls both from its own thread only; give each execution its own source (or
-drain it first), since an answer left over from an earlier execution would be taken as new. An implementation may answer from other
-threads (a Zenoh reply callback) and must then guard its hand-over (see `ThreadedSource`).
+drain it first), since an answer left over from an earlier execution would be taken as new.
+An implementation may answer from other threads (a Zenoh reply callback) and must then guard
+its hand-over (see `ThreadedSource`).
 """
 
 from __future__ import annotations

@@ -145,10 +145,6 @@ class Simulation:
         """Simulation time (s) since construction: steps * time_step."""
         return self.steps * self.time_step
 
-    @property
-    def tool_link_name(self) -> str:
-        return TOOL_LINK
-
     def reset(self, joints: np.ndarray | None = None) -> None:
         """Put the arm at `joints` (7,) rad (default `HOME_JOINTS`) at rest; clear any wrench.
 
@@ -158,7 +154,7 @@ class Simulation:
         if q.shape != (_N_ARM,) or not np.all(np.isfinite(q)):
             raise ValueError(f"joints must be 7 finite values in rad, got {joints!r}")
         cid = self._client
-        for j, qj in zip(self._arm, q):
+        for j, qj in zip(self._arm, q, strict=True):
             pybullet.resetJointState(self._body, j, float(qj), 0.0, physicsClientId=cid)
         for j in self._fingers:
             pybullet.resetJointState(self._body, j, FINGER_WIDTH / 2, 0.0, physicsClientId=cid)

@@ -1,24 +1,12 @@
-"""Skill data: LASA handwriting on the sphere S^2 and the metrics of the paper's study.
+"""Skill data and the paper's studies, on top of ``models`` (the only package of ours it uses).
 
-    from skills import load_shape, PAPER_SHAPES      # skills/lasa.py
-    from skills import dtwd, velocity_mse            # skills/metrics.py
-    rsds eval lasa ...                               # skills/evaluate.py
+    skills/lasa.py        LASA handwriting on the sphere S^2 (``load_shape``, ``PAPER_SHAPES``)
+    skills/pose_demos.py  grasp-approach demonstrations on R^3 x S^3 (the shipped pose skill)
+    skills/metrics.py     DTWD, velocity MSE, reproductions, stability (docs/metrics.md)
+    skills/evaluate.py    one trained model on one LASA skill: training and its metrics
+    skills/study.py       the LASA-on-S^2 study as a library call (``rsds eval lasa``: apps/eval.py)
+    skills/report.py      the study's results.csv and results.md
+    skills/figures.py     the study's figures (paper figures 3 to 6)
 
-Names are imported on first use, so ``import skills`` stays light (no torch until needed).
+``import skills`` is light: each module is imported where it is used.
 """
-
-_EXPORTS = {
-    "load_shape": "skills.lasa", "LasaSkill": "skills.lasa", "PAPER_SHAPES": "skills.lasa",
-    "available_shapes": "skills.lasa",
-    "dtwd": "skills.metrics", "velocity_mse": "skills.metrics",
-}
-
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name):
-    if name in _EXPORTS:
-        import importlib
-
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'skills' has no attribute {name!r}")

@@ -7,6 +7,8 @@
   where they do not, seen from above the goal and from below.  Paper figure 4.
 - ``plot_metrics``: success rate, velocity MSE and DTWD per shape and method, one dot per
   trained model.  Paper figure 5.
+- ``write_shape_figures``: the study's ``fig_field_<shape>.png`` and
+  ``fig_stability_<shape>.png`` (all methods side by side).
 
 The sphere is drawn in orthographic projection with hidden points masked (what matplotlib's
 3-D axes do not do), so far-side curves never show through.  matplotlib is imported lazily,
@@ -16,9 +18,12 @@ with the Agg backend unless one is already chosen.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
+
+from models import MODEL_KINDS
 
 METHOD_LABELS = {"rsds": "RSDS", "euclidean_flow": "EuclideanFlow",
                  "projected_euclidean_flow": "Projected EuclideanFlow"}
@@ -152,7 +157,7 @@ def plot_stability(axes, paths: np.ndarray, success: np.ndarray, *, title: str =
     from matplotlib.collections import LineCollection
 
     idx = np.arange(paths.shape[1])[:max_lines]
-    for ax, view in zip(axes, (View(60.0, -90.0), View(-60.0, 90.0))):
+    for ax, view in zip(axes, (View(60.0, -90.0), View(-60.0, 90.0)), strict=True):
         _sphere_disk(ax, view)
         lines = _masked_lines(view, paths[:, idx])
         # failures on top and bolder: a few red curves must not hide under 1000 green ones
@@ -173,16 +178,17 @@ def plot_metrics(rows: list[dict], path) -> None:
     """Paper figure 5: success rate, velocity MSE and DTWD per shape and method (dots = seeds)."""
     plt = _plt()
     shapes = list(dict.fromkeys(r["shape"] for r in rows))
-    methods = [m for m in METHOD_LABELS if any(r["method"] == m for r in rows)]
+    methods = [m for m in MODEL_KINDS if any(r["method"] == m for r in rows)]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     # (column, axis label, factor); the CSV holds the success rate in percent already
-    keys = (("success_rate", "success rate (%)", 1.0), ("velocity_mse", "velocity MSE (rad²/s²)", 1.0),
-            ("dtwd", "DTWD (rad)", 1.0))
+    keys = (("success_rate", "success rate (%)", 1.0),
+            ("velocity_mse", "velocity MSE (rad²/s²)", 1.0), ("dtwd", "DTWD (rad)", 1.0))
     width = 0.8 / max(len(methods), 1)
-    for ax, (key, label, factor) in zip(axes, keys):
+    for ax, (key, label, factor) in zip(axes, keys, strict=True):
         for j, m in enumerate(methods):
             for i, s in enumerate(shapes):
-                vals = [float(r[key]) * factor for r in rows if r["shape"] == s and r["method"] == m]
+                vals = [float(r[key]) * factor for r in rows
+                        if r["shape"] == s and r["method"] == m]
                 x = i + (j - (len(methods) - 1) / 2) * width
                 ax.scatter(np.full(len(vals), x), vals, s=14, color=METHOD_COLORS[m],
                            label=METHOD_LABELS[m] if i == 0 else None, zorder=2)
@@ -197,4 +203,36 @@ def plot_metrics(rows: list[dict], path) -> None:
     axes[0].legend(fontsize=8, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_shape_figures(out: Path, shape: str, seed: int, skill, figure_data: dict) -> None:
+    """The field and stability pictures of one (shape, seed) in ``out`` (seed 0 unsuffixed).
+
+    ``figure_data``: method -> (model, the paths of ``skills.evaluate.evaluate_model``)."""
+    plt = _plt()
+    methods = [m for m in MODEL_KINDS if m in figure_data]
+    demos = [x.numpy() for x, _ in skill.demos]
+    suffix = "" if seed == 0 else f"_s{seed}"
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.6 * len(methods), 4.9), squeeze=False)
+    for ax, method in zip(axes[0], methods, strict=True):
+        model, paths = figure_data[method]
+        im = plot_field(ax, model, demos, paths["repro"], paths["random"],
+                        title=f"{METHOD_LABELS[method]}: {shape}")
+        fig.colorbar(im, ax=ax, shrink=0.7, label="speed (rad/s)")
+    fig.tight_layout()
+    fig.savefig(out / f"fig_field_{shape}{suffix}.png", dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, len(methods), figsize=(4.2 * len(methods), 8.4), squeeze=False)
+    for j, method in enumerate(methods):
+        stab = figure_data[method][1]["stability"]
+        plot_stability(
+            axes[:, j], stab["paths"], stab["success"],
+            title=f"{METHOD_LABELS[method]}: {100 * stab['success_rate']:.1f}% succeed")
+    axes[0, 0].text(-1.25, 0, "seen from the goal", rotation=90, va="center", fontsize=9)
+    axes[1, 0].text(-1.25, 0, "from the opposite side", rotation=90, va="center", fontsize=9)
+    fig.suptitle(f"{shape}: {stab['paths'].shape[1]} rollouts from uniform starts on S²")
+    fig.tight_layout()
+    fig.savefig(out / f"fig_stability_{shape}{suffix}.png", dpi=110)
     plt.close(fig)

@@ -1,4 +1,4 @@
-"""Metrics of the LASA-on-S^2 study (DESIGN.md section 6; exact definitions in docs/metrics.md).
+"""Metrics of the LASA-on-S^2 study (exact definitions in docs/metrics.md).
 
 - ``dtwd``: dynamic time warping distance with the geodesic distance as cost, between two
   trajectories resampled to the same length, divided by the length of the warping path.
@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+
+from models.evaluate import converged, default_schedule, rollout, success_rate
 
 
 def resample(manifold, path: torch.Tensor, length: int) -> torch.Tensor:
@@ -84,7 +86,7 @@ def reproduce(model, starts: torch.Tensor, dt: float, steps: list[int]) -> list[
     """The model's Exp-map Euler rollouts (``models.rollout``) from ``starts`` (N, n), one batch,
     the i-th cut after ``steps[i]`` steps: a list of (steps[i] + 1, n)."""
     with torch.no_grad():
-        paths = _models().rollout(model, starts, dt, max(steps))
+        paths = rollout(model, starts, dt, max(steps))
     return [paths[: k + 1, i] for i, k in enumerate(steps)]
 
 
@@ -98,41 +100,16 @@ def stability(model, *, n_starts: int = 1000, seed: int = 0, keep_paths: bool = 
 
     With keep_paths the rollouts are kept for the pictures: then the same starts are integrated
     by ``models.rollout`` with ``models``' default schedule and judged by the same criterion
-    (distance to the attractor on the manifold below tol, and not off the manifold by more
-    than tol), so the rate is the one ``success_rate`` gives (tests/skills check it) and the
-    1000 rollouts are computed once.  Returns {"success_rate"} and, with keep_paths,
-    {"paths" (T, N, n) numpy, "success" (N,) bool numpy}."""
-    models = _models()
+    (``models.evaluate.converged``), so the rate is the one ``success_rate`` gives (tests/skills
+    check it) and the 1000 rollouts are computed once.  Returns {"success_rate"} and, with
+    keep_paths, {"paths" (T, N, n) numpy, "success" (N,) bool numpy}."""
     if not keep_paths:
-        return {"success_rate": float(models.success_rate(model, n_starts=n_starts, seed=seed))}
-    dt, steps, tol = models.default_schedule(model)
+        return {"success_rate": float(success_rate(model, n_starts=n_starts, seed=seed))}
+    dt, steps, tol = default_schedule(model)
     g = torch.Generator().manual_seed(seed)
     x0 = model.manifold.random_uniform(n_starts, generator=g, dtype=model.dtype,
                                        center=model.attractor, radius=1.0)
-    paths = models.rollout(model, x0, dt, steps)
+    paths = rollout(model, x0, dt, steps)
     ok = converged(model, paths[-1], tol)
     return {"success_rate": float(ok.double().mean()), "paths": paths.numpy(),
             "success": ok.numpy()}
-
-
-def converged(model, x: torch.Tensor, tol: float) -> torch.Tensor:
-    """(N,) bool: final states x (N, n) within tol of the attractor, on the manifold."""
-    m = model.manifold
-    on = m.projx(x)
-    d = m.dist(on, model.attractor.expand_as(on))
-    off = (x - on).norm(dim=-1) > tol
-    return (d < tol) & ~off & torch.isfinite(x).all(-1)
-
-
-def _models():
-    """The model library's rollout / success-rate functions (``models`` or its modules)."""
-    import types
-
-    import models
-
-    if all(hasattr(models, n) for n in ("rollout", "success_rate", "default_schedule")):
-        return models
-    from models import evaluate as ev  # the library's own module, before models/__init__ exports
-
-    return types.SimpleNamespace(rollout=ev.rollout, success_rate=ev.success_rate,
-                                 default_schedule=ev.default_schedule)

@@ -1,4 +1,4 @@
-"""Robot demonstrations on R^3 x S^3 for the shipped pose skills (DESIGN.md section 5).
+"""Robot demonstrations on R^3 x S^3 for the shipped pose skills.
 
 A *grasp approach*: from a start above and beside the object, the tool comes down onto the
 grasp pose while turning 90 degrees about its own axis. Ten demonstrations with human-like
@@ -17,17 +17,13 @@ import math
 import numpy as np
 import torch
 
-from models.manifolds import Euclidean, Product, Sphere
+from models.manifolds import Sphere, pose_manifold
 
 RATE_HZ = 10.0
 GRASP_TARGET = np.array([0.5, 0.0, 0.25, 1.0, 0.0, 0.0, 0.0])  # hand pointing down
 TURN = math.radians(90.0)  # about the tool axis, over the approach
 
 S3 = Sphere(3)
-
-
-def pose_manifold() -> Product:
-    return Product(Euclidean(3), Sphere(3))
 
 
 def _about_tool_z(q: np.ndarray, angle: float) -> np.ndarray:
@@ -73,7 +69,8 @@ def grasp_demos(n: int = 10, seed: int = 0, target: np.ndarray = GRASP_TARGET):
         t = np.arange(0.0, duration + 1e-9, 1.0 / RATE_HZ)
         s = t / t[-1]
         ease = s * s * (3 - 2 * s)  # smooth start and stop
-        start = p_star + np.array([rng.uniform(-0.15, 0.05), rng.uniform(-0.2, 0.2), rng.uniform(0.15, 0.25)])
+        start = p_star + np.array([rng.uniform(-0.15, 0.05), rng.uniform(-0.2, 0.2),
+                                   rng.uniform(0.15, 0.25)])
         # a path that bulges sideways and comes down on the target from above
         above = p_star + np.array([0.0, 0.0, rng.uniform(0.06, 0.1)])
         bulge = rng.normal(0.0, 0.03, size=3) * np.array([1, 1, 0.3])
@@ -84,7 +81,8 @@ def grasp_demos(n: int = 10, seed: int = 0, target: np.ndarray = GRASP_TARGET):
         q0 = _about_tool_z(q_star, -TURN + rng.normal(0.0, math.radians(8)))
         tilt = torch.as_tensor(rng.normal(0.0, math.radians(5), size=4))
         q0 = S3.expmap(torch.as_tensor(q0), S3.proju(torch.as_tensor(q0), tilt)).numpy()
-        quats = _slerp(q0, q_star, np.clip(ease + rng.normal(0, 0.01, size=len(s)) * np.sin(np.pi * s), 0, 1))
+        jitter = rng.normal(0, 0.01, size=len(s)) * np.sin(np.pi * s)
+        quats = _slerp(q0, q_star, np.clip(ease + jitter, 0, 1))
         x = np.hstack([_lowpass(path), quats])
         x[-1] = target  # shifted to the common target exactly
         x[:, 3:] /= np.linalg.norm(x[:, 3:], axis=1, keepdims=True)

@@ -1,10 +1,10 @@
-"""Shared fixtures: a private Zenoh port per test, and real service processes that each test stops."""
+"""Shared fixtures: a private Zenoh port per test, and real service processes that each test
+stops."""
 
 from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -12,13 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from services.launcher import private_env
+
 REPO = Path(__file__).resolve().parent.parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+PREFIX = "rsdstest"
 
 
 def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = "condition"):
@@ -66,24 +63,10 @@ class Processes:
             self.stop(proc)
 
 
-def make_env(folder: Path) -> dict:
-    """Environment of a private stack: its own Zenoh port and config, models folder, prefix."""
-    from protocol.config import write_config
-
-    port = free_port()
-    conf = write_config(folder / "zenoh.json5", port)
-    env = dict(os.environ)
-    env.update({
-        "RSDS_ZENOH_CONFIG": str(conf), "RSDS_PREFIX": "rsdstest", "PYTHONPATH": str(REPO),
-        "RSDS_LOG_LEVEL": "DEBUG", "RSDS_MODELS": str(folder / "models"), "RSDS_TEST_PORT": str(port),
-    })
-    return env
-
-
 @pytest.fixture
 def zenoh_env(tmp_path, monkeypatch):
     """A Zenoh config on a port of this test's own, in os.environ (for clients) and returned."""
-    env = make_env(tmp_path)
+    env = private_env(tmp_path, prefix=PREFIX, log_level="DEBUG")
     for key in ("RSDS_ZENOH_CONFIG", "RSDS_PREFIX"):
         monkeypatch.setenv(key, env[key])
     return env
@@ -100,7 +83,7 @@ def processes(zenoh_env, tmp_path):
 def module_stack(tmp_path_factory):
     """(env, Processes) shared by one test module, for tests that only read from a service."""
     folder = tmp_path_factory.mktemp("stack")
-    env = make_env(folder)
+    env = private_env(folder, prefix=PREFIX, log_level="DEBUG")
     procs = Processes(env, folder)
     yield env, procs
     procs.stop_all()

@@ -2,7 +2,8 @@
 
 The fast path is a snapshot of the model's weights (the spectral-norm-capped effective
 weights, the RBF centres, widths and weights, y* = psi(x*)) handed to one compiled numba
-kernel (``_kernels.velocity_batch``) that runs the training path's maths state by state:
+kernel (``_field_kernels.velocity_batch``; the manifold verbs in ``_manifold_kernels``, the
+MLP in ``_mlp_kernels``) that runs the training path's maths state by state:
 the same charts, Euler/RK4 steps, exact differential along the tangent frame, d x d pullback
 solve, magnitude, goal factor and projection.  It agrees with ``model.velocity`` to float64
 rounding (tested to 1e-9); it does not follow later changes to the model's weights: compile
@@ -20,7 +21,8 @@ import torch
 
 from ..manifolds import Euclidean, Manifold, Product, Sphere
 from ..rsds import RSDS, EuclideanFlow
-from . import _kernels as K
+from ._field_kernels import normalise_batch, velocity_batch
+from ._manifold_kernels import EUCLID, SPHERE
 
 _SOLVERS = {"euler": False, "rk4": True}
 _MIN_CHUNK = 64  # states per thread below which splitting a batch does not pay
@@ -50,7 +52,7 @@ def _factors(manifold: Manifold) -> list[Manifold]:
 def _layout(manifold: Manifold):
     """(type, first coordinate, coordinates) per factor, and the intrinsic dims."""
     facs = _factors(manifold)
-    ftype = np.array([K.SPHERE if isinstance(f, Sphere) else K.EUCLID for f in facs], np.int64)
+    ftype = np.array([SPHERE if isinstance(f, Sphere) else EUCLID for f in facs], np.int64)
     fsize = np.array([f.ambient_dim for f in facs], np.int64)
     fstart = np.concatenate([[0], np.cumsum(fsize)[:-1]]).astype(np.int64)
     fdim = np.array([f.dim for f in facs], np.int64)
@@ -98,32 +100,29 @@ class FastField:
         flay, fdim = _layout(model.flow_manifold)
         olay, _ = _layout(model.manifold)
         mag = model.magnitude
-        mlay, _ = _layout(mag.manifold)
-        project = isinstance(model, RSDS) or model.projected
         with torch.no_grad():
             attractor = _f64(model.attractor)
-            centers = _f64(mag.centers)
-            sigma = _f64(torch.exp(mag.log_sigma))
-            rbf_w = _f64(mag.weights)
+            magnitude = (_layout(mag.manifold)[0], isinstance(mag.manifold, Product),
+                         _f64(mag.centers), _f64(torch.exp(mag.log_sigma)), _f64(mag.weights),
+                         float(mag.speed), float(mag.kappa_max), float(hp["goal_radius"]),
+                         attractor)
         self._out_layout = olay
-        self._args_tail = (mlay, isinstance(mag.manifold, Product), centers, sigma, rbf_w,
-                           float(mag.speed), float(mag.kappa_max), float(hp["goal_radius"]),
-                           attractor, olay, bool(project))
-        net = _network(model)
-        self._args_head = (flay, fdim, model.eta is not None, net, int(hp["n_charts"]),
-                           int(hp["steps_per_chart"]), _SOLVERS[hp["solver"]])
+        self._mag = magnitude
+        self._output = (olay, bool(isinstance(model, RSDS) or model.projected))
+        charts = (int(hp["n_charts"]), int(hp["steps_per_chart"]), _SOLVERS[hp["solver"]])
         self.attractor = attractor
         # y* = psi(x*) by this kernel (a first call that also compiles or loads it), so that
         # x = x* gives y = y* bit for bit (then v is 0 up to the rounding of Log_y(y), ~1e-15,
-        # as on the training path)
-        self.latent_attractor = attractor.copy()  # any y* will do: only ys is wanted here
+        # as on the training path); any y* will do for that call: only ys is wanted
+        head = (flay, fdim, model.eta is not None, _network(model), charts)
+        self._psi = head + (attractor.copy(),)
         y = np.empty((1, self.ambient_dim))
         self._kernel(attractor[None], np.empty_like(y), y)
         self.latent_attractor = y[0].copy()
+        self._psi = head + (self.latent_attractor,)
 
     def _kernel(self, xs, out, ys):
-        return K.velocity_batch(xs, out, ys, *self._args_head, self.latent_attractor,
-                                *self._args_tail)
+        return velocity_batch(xs, out, ys, self._psi, self._mag, self._output)
 
     def normalise_into(self, x: np.ndarray, atol: float, out: np.ndarray) -> int:
         """Check states from outside and put them on the manifold: out <- x (both (N, n)
@@ -134,7 +133,7 @@ class FastField:
             raise ValueError(f"expected states and out of shape (N, {self.ambient_dim}), got "
                              f"{x.shape} and {out.shape}")
         ftype, fstart, fsize = self._out_layout
-        return K.normalise_batch(x, ftype, fstart, fsize, float(atol), out)
+        return normalise_batch(x, ftype, fstart, fsize, float(atol), out)
 
     def velocity_into(self, xs: np.ndarray, out: np.ndarray, ys: np.ndarray) -> None:
         """``velocity`` into caller-owned buffers, without checks or copies: xs, out, ys are
@@ -162,16 +161,14 @@ class FastField:
             bad = self._kernel(xs, out, ys)
         else:
             edges = np.linspace(0, n, chunks + 1).astype(int)
-            parts = list(zip(edges[:-1], edges[1:]))
+            parts = list(zip(edges[:-1], edges[1:], strict=True))
             futures = [_pool().submit(self._kernel, xs[a:b], out[a:b], ys[a:b])
                        for a, b in parts]
             bads = [f.result() for f in futures]
-            bad = next((a + r for (a, _), r in zip(parts, bads) if r >= 0), -1)
+            bad = next((a + r for (a, _), r in zip(parts, bads, strict=True) if r >= 0), -1)
         if bad >= 0:
             _singular(bad)
         return out.astype(np.float32) if x_in.dtype == np.float32 else out
-
-    __call__ = velocity
 
     def __repr__(self) -> str:
         return f"<FastField {self.kind} on {self.manifold}>"

@@ -40,7 +40,8 @@ def _select(s, thr, series_fn, closed_fn):
     if n_small == small.numel():
         return series_fn(s)
     s_big = torch.where(small, torch.full_like(s, thr), s)
-    return tuple(torch.where(small, a, b) for a, b in zip(series_fn(s), closed_fn(s_big)))
+    pairs = zip(series_fn(s), closed_fn(s_big), strict=True)
+    return tuple(torch.where(small, a, b) for a, b in pairs)
 
 
 def _closed(s):
@@ -65,7 +66,10 @@ def dq2_ds(s: torch.Tensor, sinc: torch.Tensor, q2: torch.Tensor) -> torch.Tenso
     thr = _threshold(s)
     small = s < thr
     n_small = int(small.sum())
-    ser = lambda: _poly(s, (1 / 30, -2 / 840, 3 / 45360, -4 / 3991680, 5 / 518918400))
+
+    def ser():
+        return _poly(s, (1 / 30, -2 / 840, 3 / 45360, -4 / 3991680, 5 / 518918400))
+
     if n_small == small.numel():
         return ser()
     s_big = torch.where(small, torch.full_like(s, thr), s) if n_small else s

@@ -22,6 +22,16 @@ from typing import Any, Callable
 
 import torch
 
+# The one tolerance for points that come from outside (demonstrations, served states, a model's
+# attractor): how far a sphere factor's norm may be from 1 (and, relative, how large a
+# velocity's normal component may be) before the value is refused instead of projected.
+# Such data are often float32, recorded, or from a sensor or integrator that renormalises only
+# now and then, so they are slightly off, and projecting them is harmless (a quaternion's
+# normalisation does not change its rotation).  A deviation beyond 1e-3 is a wrong input
+# (wrong coordinate order, an unnormalised quaternion), not rounding.  The skill server used
+# 1e-4 and the trainer 1e-3: the looser value keeps every state a trainer accepted servable.
+ON_MANIFOLD_ATOL = 1e-3
+
 _REGISTRY: dict[str, Callable[[dict], "Manifold"]] = {}
 
 

@@ -9,7 +9,8 @@ from __future__ import annotations
 import torch
 
 from .base import Manifold, _check_keys, manifold_from_spec, register
-from .euclidean import safe_norm
+from .euclidean import Euclidean, safe_norm
+from .sphere import Sphere
 
 
 def _split(t: torch.Tensor | None, sizes: list[int]):
@@ -52,8 +53,8 @@ class Product(Manifold):
         return "x".join(str(f) for f in self._factors)
 
     def _map(self, name, *tensors):
-        parts = zip(*[_split(t, self.sizes) for t in tensors])
-        return [getattr(f, name)(*p) for f, p in zip(self._factors, parts)]
+        parts = zip(*[_split(t, self.sizes) for t in tensors], strict=True)
+        return [getattr(f, name)(*p) for f, p in zip(self._factors, parts, strict=True)]
 
     def expmap(self, x, u):
         return torch.cat(self._map("expmap", x, u), dim=-1)
@@ -78,26 +79,26 @@ class Product(Manifold):
         centers = _split(center, self.sizes)
         return torch.cat([f.random_uniform(n, generator=generator, dtype=dtype, center=c,
                                            radius=radius)
-                          for f, c in zip(self._factors, centers)], dim=-1)
+                          for f, c in zip(self._factors, centers, strict=True)], dim=-1)
 
     def tangent_basis(self, x):
         out = x.new_zeros(*x.shape[:-1], self.dim, self.ambient_dim)
         row = col = 0
-        for f, xf in zip(self._factors, _split(x, self.sizes)):
+        for f, xf in zip(self._factors, _split(x, self.sizes), strict=True):
             out[..., row:row + f.dim, col:col + f.ambient_dim] = f.tangent_basis(xf)
             row, col = row + f.dim, col + f.ambient_dim
         return out
 
     def _check_point(self, x, atol):
-        for f, xf in zip(self._factors, _split(x, self.sizes)):
+        for f, xf in zip(self._factors, _split(x, self.sizes), strict=True):
             reason = f._check_point(xf, atol)
             if reason is not None:
                 return f"factor {f}: {reason}"
         return None
 
     def _map_jvp(self, name, *tensors):
-        parts = zip(*[_split(t, self.sizes) for t in tensors])
-        outs = [getattr(f, name)(*p) for f, p in zip(self._factors, parts)]
+        parts = zip(*[_split(t, self.sizes) for t in tensors], strict=True)
+        outs = [getattr(f, name)(*p) for f, p in zip(self._factors, parts, strict=True)]
         return _cat([o[0] for o in outs]), _cat([o[1] for o in outs])
 
     def proju_jvp(self, x, v, dx, dv):
@@ -107,12 +108,18 @@ class Product(Manifold):
         return self._map_jvp("expmap_jvp", x, u, dx, du)
 
     def chart_map_jvp(self, c, w, dc, dw):
-        parts = zip(*[_split(t, self.sizes) for t in (c, w, dc, dw)])
-        outs = [f.chart_map_jvp(*p) for f, p in zip(self._factors, parts)]
+        parts = zip(*[_split(t, self.sizes) for t in (c, w, dc, dw)], strict=True)
+        outs = [f.chart_map_jvp(*p) for f, p in zip(self._factors, parts, strict=True)]
         return _cat([o[0] for o in outs]), _cat([o[1] for o in outs]), [o[2] for o in outs]
 
     def chart_velocity_jvp(self, c, w, xi, dc, dw, dxi, cache=None):
-        parts = zip(*[_split(t, self.sizes) for t in (c, w, xi, dc, dw, dxi)])
+        parts = zip(*[_split(t, self.sizes) for t in (c, w, xi, dc, dw, dxi)], strict=True)
         caches = cache if cache is not None else [None] * len(self._factors)
-        outs = [f.chart_velocity_jvp(*p, cache=k) for f, p, k in zip(self._factors, parts, caches)]
+        outs = [f.chart_velocity_jvp(*p, cache=k)
+                for f, p, k in zip(self._factors, parts, caches, strict=True)]
         return _cat([o[0] for o in outs]), _cat([o[1] for o in outs])
+
+
+def pose_manifold() -> Product:
+    """R^3 x S^3, a tool pose: a position in metres and a unit quaternion (x, y, z, w)."""
+    return Product(Euclidean(3), Sphere(3))

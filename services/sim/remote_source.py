@@ -31,7 +31,8 @@ class RemoteVelocitySource:
         payload = encode_with_array({}, "x", np.ascontiguousarray(x, dtype=np.float64)[None, :])
         self.queries += 1
         self._pending.append(self._session.get(self._key, payload=payload, timeout=self._timeout))
-        del self._pending[:-4]  # a query that old is superseded anyway; Zenoh ends it at its timeout
+        # a query that old is superseded anyway; Zenoh ends it at its timeout
+        del self._pending[:-4]
 
     def poll(self, timeout: float = 0.0) -> np.ndarray | None:
         """The newest answer (queries older than it are dropped), or None. With ``timeout`` > 0

@@ -1,6 +1,5 @@
-"""The skill server: hosts trained skills and answers velocity queries over Zenoh."""
+"""The skill server: hosts trained skills and answers velocity queries over Zenoh.
 
-from services.skill_server.registry import HostedSkill, SkillRegistry, builtin_skills
-from services.skill_server.server import SkillServer, main
-
-__all__ = ["HostedSkill", "SkillRegistry", "SkillServer", "builtin_skills", "main"]
+``registry`` (the hosted skills, their checks and the serving hot path), ``server`` (the
+process: queryables, model publications, fetches from the model stores). See docs/services.md.
+"""

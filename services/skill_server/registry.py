@@ -8,7 +8,6 @@ always happens between two queries, never inside one.
 from __future__ import annotations
 
 import logging
-import re
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,25 +17,17 @@ import torch
 
 import models
 from models.fast import FastField, compile_field
-from models.manifolds import Euclidean, Product, Sphere
+from models.manifolds import ON_MANIFOLD_ATOL, pose_manifold
 from protocol import MAX_BATCH, ErrorCode, ProtocolError, encode_with_array
 from protocol.keys import check_name
+from services.model_store import version_of
 
 log = logging.getLogger("rsds.skill_server")
-
-# States may come from float32 clients or a robot's sensors: a sphere factor within this of unit
-# norm is accepted (and projected back on the manifold); further off it is refused.
-ON_MANIFOLD_ATOL = 1e-4
 
 SCRATCH_MAX_STATES = 16  # batches up to this size reuse per-thread buffers (the 1 kHz case)
 _scratch = threading.local()
 
 BUILTIN_ATTRACTOR = np.array([0.5, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0])  # hand down, (x, y, z, w)
-
-
-def pose_manifold() -> Product:
-    """R^3 x S^3: a position in metres and a unit quaternion (x, y, z, w)."""
-    return Product(Euclidean(3), Sphere(3))
 
 
 def builtin_skills() -> dict[str, object]:
@@ -47,7 +38,8 @@ def builtin_skills() -> dict[str, object]:
     """
     attractor = torch.as_tensor(BUILTIN_ATTRACTOR, dtype=torch.float64)
     model = models.RSDS.geodesic(pose_manifold(), attractor, speed=0.25, goal_radius=0.05)
-    model.metadata.update({"skill": "geodesic", "version": 1, "description": "geodesic field toward the attractor"})
+    model.metadata.update({"skill": "geodesic", "version": 1,
+                           "description": "geodesic field toward the attractor"})
     return {"geodesic": model}
 
 
@@ -70,7 +62,8 @@ class HostedSkill:
         try:
             fast = compile_field(model)  # the same maths without autograd (models/fast)
         except ValueError as exc:  # a model the fast path does not know: serve it with torch
-            log.warning("skill %r v%s: no fast path (%s); serving with the torch path", name, version, exc)
+            log.warning("skill %r v%s: no fast path (%s); serving with the torch path", name,
+                        version, exc)
             fast = None
         return cls(name, model, int(version), source, attractor, int(model.manifold.ambient_dim),
                    _unit_slices(model.manifold.spec()), fast)
@@ -78,24 +71,22 @@ class HostedSkill:
     def check_states(self, x: np.ndarray) -> np.ndarray:
         """Validate a batch of states at the boundary; return it as (N, n) float64."""
         if x.dtype not in (np.float64, np.float32):
-            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"states must be float32 or float64, got {x.dtype}")
+            raise _invalid(f"states must be float32 or float64, got {x.dtype}")
         if x.ndim == 1:
             x = x[None, :]
         if x.ndim != 2:
-            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"states must have shape (N, {self.ambient_dim}), got {list(x.shape)}")
+            raise _invalid(f"states must have shape (N, {self.ambient_dim}), got {list(x.shape)}")
         n_states, dim = x.shape
         if dim != self.ambient_dim:
-            raise ProtocolError(
-                ErrorCode.INVALID_ARGUMENT,
-                f"skill {self.name!r} lives on {self.model.manifold} with {self.ambient_dim} coordinates; got {dim}",
-            )
+            raise _invalid(f"skill {self.name!r} lives on {self.model.manifold} with "
+                           f"{self.ambient_dim} coordinates; got {dim}")
         if n_states == 0:
-            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, "empty batch: send at least one state")
+            raise _invalid("empty batch: send at least one state")
         if n_states > MAX_BATCH:
-            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"batch of {n_states} states exceeds the limit of {MAX_BATCH}")
+            raise _invalid(f"batch of {n_states} states exceeds the limit of {MAX_BATCH}")
         if not np.isfinite(x).all():
             bad = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
-            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, f"state {bad} contains NaN or Inf")
+            raise _invalid(f"state {bad} contains NaN or Inf")
         x = np.array(x, dtype=np.float64)
         manifold = self.model.manifold
         if self.unit_slices is not None:  # the common case, in numpy: a few microseconds
@@ -104,7 +95,7 @@ class HostedSkill:
             for n in norms:
                 bad |= np.abs(n - 1.0) > ON_MANIFOLD_ATOL
             if not bad.any():
-                for sl, n in zip(self.unit_slices, norms):
+                for sl, n in zip(self.unit_slices, norms, strict=True):
                     x[:, sl] /= n[:, None]
                 return x
             row = int(np.flatnonzero(bad)[0])
@@ -113,13 +104,11 @@ class HostedSkill:
             if not manifold.check_point(xt, atol=ON_MANIFOLD_ATOL):
                 return manifold.projx(xt).numpy()
             # the slow path, only to name the first bad row
-            row = next(i for i in range(n_states) if manifold.check_point(xt[i:i + 1], atol=ON_MANIFOLD_ATOL))
+            row = next(i for i in range(n_states)
+                       if manifold.check_point(xt[i:i + 1], atol=ON_MANIFOLD_ATOL))
         reason = manifold.check_point(torch.from_numpy(x[row:row + 1]), atol=ON_MANIFOLD_ATOL)
-        raise ProtocolError(
-            ErrorCode.INVALID_ARGUMENT,
-            f"state {row} is off {manifold}: {reason} (sphere factors, e.g. a quaternion (x, y, z, w), "
-            "must have unit norm)",
-        )
+        raise _invalid(f"state {row} is off {manifold}: {reason} (sphere factors, e.g. a "
+                       "quaternion (x, y, z, w), must have unit norm)")
 
     def reply(self, x: np.ndarray) -> bytes:
         """The reply payload of a velocity query for its decoded states ``x``; ProtocolError
@@ -165,10 +154,14 @@ class HostedSkill:
             "ambient_dim": self.ambient_dim,
             "dim": int(self.model.manifold.dim),
             "attractor": self.attractor,
-            "kind": type(self.model).__name__,
+            "kind": self.model.kind,
             "source": self.source,
             "metadata": meta,
         }
+
+
+def _invalid(message: str) -> ProtocolError:
+    return ProtocolError(ErrorCode.INVALID_ARGUMENT, message)
 
 
 def _buffers(shape: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -199,16 +192,13 @@ def _unit_slices(spec: dict) -> tuple[slice, ...] | None:
     return tuple(slices)
 
 
-_VERSION_FILE = re.compile(r"^(\d+)\.rsds$")
-
-
-def _name_and_version(path: Path, model) -> tuple[str, int]:
+def name_and_version(path: Path, model) -> tuple[str, int]:
     """A file's skill name and version: from its metadata, else from ``<skill>/<version>.rsds``
     (the model store's layout) or ``<skill>.rsds`` (version 1)."""
     meta = model.metadata
-    match = _VERSION_FILE.match(path.name)
-    name = meta.get("skill") or (path.parent.name if match else path.stem)
-    version = meta.get("version") or (int(match.group(1)) if match else 1)
+    stored = version_of(path.name)
+    name = meta.get("skill") or (path.parent.name if stored is not None else path.stem)
+    version = meta.get("version") or (stored if stored is not None else 1)
     if isinstance(version, bool) or not isinstance(version, int) or version < 1:
         raise ValueError(f"model version must be a positive integer, got {version!r}")
     return check_name("skill", str(name)), int(version)
@@ -225,7 +215,8 @@ class SkillRegistry:
         skill = self._skills.get(name)
         if skill is None:
             available = ", ".join(sorted(self._skills)) or "none"
-            raise ProtocolError(ErrorCode.NOT_FOUND, f"unknown skill {name!r}; available: {available}")
+            raise ProtocolError(ErrorCode.NOT_FOUND,
+                                f"unknown skill {name!r}; available: {available}")
         return skill
 
     def version(self, name: str) -> int | None:
@@ -253,16 +244,11 @@ class SkillRegistry:
         log.info("serving %s version %d from %s", name, hosted.version, source)
         return True
 
-    def load_file(self, path: Path) -> bool:
-        """Load and host one ``.rsds`` file; a bad file is logged and skipped."""
-        loaded = self._read(path)
-        return loaded is not None and self.offer(*loaded, str(path))
-
     def _read(self, path: Path):
         """(name, model, version) of a valid model file, or None (logged)."""
         try:
             model = models.load_model(path)
-            name, version = _name_and_version(path, model)
+            name, version = name_and_version(path, model)
         except Exception as exc:  # a hostile file may raise anything; it must not stop the server
             log.warning("skipping model file %s: %s", path, exc)
             return None
@@ -280,7 +266,8 @@ class SkillRegistry:
             return 0
         groups: dict[Path, list[Path]] = {}
         for path in directory.rglob("*.rsds"):
-            groups.setdefault(path.parent if _VERSION_FILE.match(path.name) else path, []).append(path)
+            group = path.parent if version_of(path.name) is not None else path
+            groups.setdefault(group, []).append(path)
         loaded = 0
         for group in sorted(groups):
             for path in sorted(groups[group], key=_sort_key, reverse=True):
@@ -293,5 +280,4 @@ class SkillRegistry:
 
 
 def _sort_key(path: Path):
-    match = _VERSION_FILE.match(path.name)
-    return (str(path.parent), int(match.group(1)) if match else 0, path.name)
+    return (str(path.parent), version_of(path.name) or 0, path.name)

@@ -41,7 +41,7 @@ from services.runtime import (
     running,
     setup_logging,
 )
-from services.skill_server.registry import SkillRegistry, _name_and_version, builtin_skills
+from services.skill_server.registry import SkillRegistry, builtin_skills, name_and_version
 
 log = logging.getLogger("rsds.skill_server")
 
@@ -72,8 +72,9 @@ class SkillServer:
         self._loader.start()
         service.on_close(self._stop_loader)
         # A trainer's token (history included) triggers a fetch of the skills we lack or have older.
-        self._stores = [service.session.liveliness().declare_subscriber(keys.alive_any(s), self._on_store, history=True)
-                        for s in STORE_SERVICES]
+        liveliness = service.session.liveliness()
+        self._stores = [liveliness.declare_subscriber(keys.alive_any(s), self._on_store,
+                                                      history=True) for s in STORE_SERVICES]
         for sub in self._stores:
             service.on_close(sub.undeclare)
 
@@ -136,21 +137,23 @@ class SkillServer:
                 if key == _FETCH:
                     self.fetch_models(source=str(data))
                 else:
-                    self.accept_model(self.service.keys.name_at(key, 1), data, source=f"zenoh:{key}")
+                    self.accept_model(self.service.keys.name_at(key, 1), data,
+                                      source=f"zenoh:{key}")
             except Exception:  # the loader must outlive any publication
                 log.exception("model loader failed on %s", key)
 
     def fetch_models(self, source: str = "", timeout: float = FETCH_TIMEOUT) -> int:
         """Ask the model stores for the newest model of every skill; host those newer than ours."""
-        replies = self.service.session.get(self.service.keys.model_fetch_any(), target=zenoh.QueryTarget.ALL,
-                                           timeout=timeout)
+        replies = self.service.session.get(self.service.keys.model_fetch_any(),
+                                           target=zenoh.QueryTarget.ALL, timeout=timeout)
         swapped = 0
         for reply in replies:
             if reply.ok is None:
                 continue
             try:
                 msg = decode(reply.ok.payload.to_bytes(), required=("skill", "version", "model"))
-                name, version, data = check_name("skill", msg["skill"]), msg["version"], msg["model"]
+                name = check_name("skill", msg["skill"])
+                version, data = msg["version"], msg["model"]
                 if not isinstance(data, bytes) or not isinstance(version, int):
                     raise ValueError("model must be bytes and version an integer")
             except (ValueError, ProtocolError) as exc:
@@ -171,12 +174,13 @@ class SkillServer:
         exact keys, shapes, dtypes, finite values, attractor on the manifold, finite velocities."""
         try:
             model = models.model_from_bytes(data)
-            file_name, version = _name_and_version(Path(f"{name}.rsds"), model)
-        except Exception as exc:  # a hostile payload may raise anything; it must not stop the loader
+            file_name, version = name_and_version(Path(f"{name}.rsds"), model)
+        except Exception as exc:  # a hostile payload may raise anything; the loader goes on
             log.warning("refused model for %s from %s: %s", name, source, exc)
             return False
         if file_name != name:
-            log.warning("refused model from %s: it is for skill %r, published as %r", source, file_name, name)
+            log.warning("refused model from %s: it is for skill %r, published as %r", source,
+                        file_name, name)
             return False
         return self.registry.offer(name, model, version, source)
 
@@ -257,11 +261,15 @@ class _VelocityWorker(QueryWorker):
             start += len(x)
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="rsds serve skill-server", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="rsds serve skill-server",
+                                     description=__doc__.splitlines()[0])
     parser.add_argument("--models", action="append", default=None, type=Path,
-                        help="model directory to load .rsds files from (repeatable; default: $RSDS_MODELS or var/models)")
-    parser.add_argument("--no-builtin", action="store_true", help="do not host the built-in geodesic skill")
-    parser.add_argument("--no-shipped", action="store_true", help="do not host the skills shipped in skills/shipped")
+                        help="model directory to load .rsds files from (repeatable; default: "
+                             "$RSDS_MODELS or var/models)")
+    parser.add_argument("--no-builtin", action="store_true",
+                        help="do not host the built-in geodesic skill")
+    parser.add_argument("--no-shipped", action="store_true",
+                        help="do not host the skills shipped in skills/shipped")
     parser.add_argument("--log-level", default=os.environ.get("RSDS_LOG_LEVEL", "INFO"))
     add_realtime_argument(parser)
     args = parser.parse_args(argv)
@@ -273,7 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_builtin:
         for name, model in builtin_skills().items():
             registry.offer(name, model, model.metadata["version"], "builtin")
-    dirs = args.models or [Path(p) for p in os.environ.get("RSDS_MODELS", "var/models").split(os.pathsep) if p]
+    dirs = args.models or [Path(p) for p in os.environ.get("RSDS_MODELS", "var/models")
+                           .split(os.pathsep) if p]
     if not args.no_shipped:
         dirs.append(SHIPPED)
     for directory in dirs:

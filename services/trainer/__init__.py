@@ -3,13 +3,13 @@
     rsds serve trainer            the service (services/trainer/service.py)
     rsds train NAME --demos FILE  a job from the command line (apps/train.py)
 
-The pieces: ``validation`` (what a submission must satisfy), ``jobs`` (the job folder that is
-the only channel to the worker), ``worker`` (the training subprocess), ``store`` (the model
-store with atomic versioned writes), ``demofile`` (the documented demonstration file format).
-See docs/trainer.md. This package's ``__init__`` imports nothing heavy: ``demofile`` is usable
-with numpy alone.
+The pieces, one job each: ``validation`` (what a submission must satisfy), ``jobs`` (the job
+folder that is the only channel to the worker), ``board`` (the jobs and their queue),
+``supervision`` (starting and stopping the worker process), ``worker`` (the training
+subprocess), ``events`` (its progress lines), ``model_check`` (the trained model's last check),
+``release`` (storing and publishing), ``recovery`` (jobs a dead trainer left),
+``store_query`` (the model store's queryable), ``demofile`` (the documented demonstration
+file format). The model store itself is services/model_store.py, shared with the skill server.
+See docs/trainer.md. This package's ``__init__`` imports nothing: ``demofile`` is usable with
+numpy alone.
 """
-
-from services.trainer.demofile import DemoFileError, load_demos, save_demos
-
-__all__ = ["DemoFileError", "load_demos", "save_demos"]

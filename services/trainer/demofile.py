@@ -2,7 +2,8 @@
 
 Layout (every entry a plain numeric or unicode array; ``allow_pickle=False`` on load):
 
-    manifold        0-d unicode array: the manifold spec as JSON, e.g. '{"type": "sphere", "dim": 2}'
+    manifold        0-d unicode array: the manifold spec as JSON,
+                    e.g. '{"type": "sphere", "dim": 2}'
     positions_<i>   (T_i, n) float: the i-th demonstration's states, ambient coordinates
     velocities_<i>  (T_i, n) float: its velocities (tangent vectors, units per second)
     dt              optional 0-d float: the sampling period in s (informative)
@@ -86,7 +87,8 @@ def _read(archive, path: Path):
     for name in names - {"manifold", "dt"}:
         match = _ENTRY.match(name)
         if not match:
-            raise DemoFileError(f"{path}: unexpected entry {name!r}; expected positions_<i>, velocities_<i>")
+            raise DemoFileError(f"{path}: unexpected entry {name!r}; "
+                                "expected positions_<i>, velocities_<i>")
         indices[match.group(1)].add(int(match.group(2)))
     if indices["positions"] != indices["velocities"]:
         odd = sorted(indices["positions"] ^ indices["velocities"])

@@ -20,7 +20,8 @@ from pathlib import Path
 
 from services.trainer.demofile import load_demos, save_demos
 
-QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELED = "queued", "running", "succeeded", "failed", "canceled"
+QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELED = (
+    "queued", "running", "succeeded", "failed", "canceled")
 TERMINAL = (SUCCEEDED, FAILED, CANCELED)
 
 JOB_FILE, DEMOS_FILE, STATUS_FILE, LOG_FILE, MODEL_FILE, PID_FILE = (
@@ -46,8 +47,9 @@ def create_job(root: Path, job: str, *, skill: str, manifold: dict, demos, setti
     folder = Path(root) / job
     folder.mkdir(parents=True, exist_ok=False)
     save_demos(folder / DEMOS_FILE, manifold, demos)
-    write_json(folder / JOB_FILE, {"job": job, "skill": skill, "manifold": manifold, "settings": settings,
-                                   "submitted": time.time(), "trainer": trainer})
+    write_json(folder / JOB_FILE, {"job": job, "skill": skill, "manifold": manifold,
+                                   "settings": settings, "submitted": time.time(),
+                                   "trainer": trainer})
     return folder
 
 

@@ -60,7 +60,7 @@ def emit(event: dict) -> None:
 
 def run(folder: Path) -> int:
     from services.trainer.jobs import MODEL_FILE, read_job
-    from services.trainer.validation import TRAIN_KWARGS
+    from services.trainer.validation import train_settings
 
     spec, demos = read_job(folder)
     settings = spec["settings"]
@@ -69,10 +69,11 @@ def run(folder: Path) -> int:
     from models.manifolds import manifold_from_spec
 
     manifold = manifold_from_spec(spec["manifold"])
+    training = train_settings(settings)
     validation = None
     if settings.get("holdout") and len(demos) > 1:
         demos, validation = demos[:-1], demos[-1:]
-    epochs = int(settings["epochs"])
+    epochs = training.epochs
     emit({"event": "started", "epochs": epochs})
     t0 = time.monotonic()
     last = [0.0]
@@ -81,14 +82,12 @@ def run(folder: Path) -> int:
         now = time.monotonic()
         if now - last[0] >= REPORT_PERIOD or epoch + 1 >= epochs:
             last[0] = now
-            emit({"event": "progress", "epoch": int(epoch) + 1, "epochs": epochs, "loss": float(loss),
-                  "elapsed": now - t0})
+            emit({"event": "progress", "epoch": int(epoch) + 1, "epochs": epochs,
+                  "loss": float(loss), "elapsed": now - t0})
         return None
 
-    # None means "the library's default": pass only what was chosen (samples_per_demo: None is "all").
-    kwargs = {TRAIN_KWARGS[k]: v for k, v in settings.items()
-              if k in TRAIN_KWARGS and (v is not None or k == "samples_per_demo")}
-    model = models.train(demos, manifold, progress=False, callback=callback, validation=validation, **kwargs)
+    model = models.train(demos, manifold, training, progress=False, callback=callback,
+                         validation=validation)
     meta = model.metadata
     meta.update({"skill": spec["skill"], "job": spec["job"], "settings": settings})
     _write(folder / MODEL_FILE, model)

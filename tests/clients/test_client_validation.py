@@ -42,7 +42,25 @@ def test_client_refuses_bad_arguments_and_reports_no_service(zenoh_env):
             client.perturb(force=(1.0, np.inf, 0.0))
         with pytest.raises(ServiceUnavailable):
             client.velocity("geodesic", [0.5, 0, 0.4, 1, 0, 0, 0])
+        with pytest.raises(ServiceUnavailable):
+            client.velocity_with_version("geodesic", [0.5, 0, 0.4, 1, 0, 0, 0])
         with pytest.raises(ServiceUnavailable, match="skill_server"):
             client.wait_for(timeout=0.3)
     with pytest.raises(InvalidRequest, match="timeout"):
         SkillClient(timeout=0)
+
+
+def _rotate(q, v):
+    """v rotated by the unit quaternion q = (x, y, z, w)."""
+    u, w = np.asarray(q[:3]), q[3]
+    return v + 2 * w * np.cross(u, v) + 2 * np.cross(u, np.cross(u, v))
+
+
+def test_default_orientation_is_the_hand_pointing_down_not_the_identity():
+    pose = Pose((0.4, 0.0, 0.3))
+    assert pose.orientation == Pose.HAND_DOWN == (1.0, 0.0, 0.0, 0.0)
+    z = np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(_rotate(pose.orientation, z), -z, atol=1e-15)  # half turn about x
+    np.testing.assert_allclose(_rotate(pose.orientation, [1.0, 0, 0]), [1.0, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(_rotate(Pose.IDENTITY_ORIENTATION, z), z)
+    assert Pose((0.4, 0.0, 0.3), Pose.IDENTITY_ORIENTATION).as_array()[3:].tolist() == [0, 0, 0, 1]

@@ -12,8 +12,9 @@ from protocol import decode_array
 
 def test_manifold_names_become_specs():
     assert manifold_spec("S2") == {"type": "sphere", "dim": 2}
-    assert manifold_spec("R3xS3") == {"type": "product", "factors": [{"type": "euclidean", "dim": 3},
-                                                                      {"type": "sphere", "dim": 3}]}
+    assert manifold_spec("R3xS3") == {"type": "product",
+                                      "factors": [{"type": "euclidean", "dim": 3},
+                                                  {"type": "sphere", "dim": 3}]}
     assert manifold_spec({"type": "euclidean", "dim": 2}) == {"type": "euclidean", "dim": 2}
 
     class WithSpec:
@@ -45,6 +46,6 @@ def test_progress_from_a_message():
     p = Progress.from_msg({"job": "j", "status": "succeeded", "epoch": 3, "epochs": 3, "loss": 0.5,
                            "eta_s": 0.0, "message": "ok", "model_version": 4})
     assert p.done and p.model_version == 4 and p.loss == 0.5
-    q = Progress.from_msg({"job": "j", "status": "running", "epoch": None, "epochs": 10, "loss": None,
-                           "eta_s": None})
+    q = Progress.from_msg({"job": "j", "status": "running", "epoch": None, "epochs": 10,
+                           "loss": None, "eta_s": None})
     assert not q.done and q.epoch == 0 and q.loss is None and q.model_version is None

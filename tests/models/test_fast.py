@@ -191,8 +191,8 @@ def test_normalise_into_checks_and_projects_states_from_outside():
     assert fast.normalise_into(wire, 1e-4, out) == -1
     np.testing.assert_allclose(out[:, :3], x[:, :3], rtol=0, atol=0)
     np.testing.assert_allclose(np.linalg.norm(out[:, 3:], axis=1), 1.0, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(out[:, 3:], x[:, 3:] / np.linalg.norm(x[:, 3:], axis=1, keepdims=True),
-                               rtol=0, atol=1e-15)
+    unit = x[:, 3:] / np.linalg.norm(x[:, 3:], axis=1, keepdims=True)
+    np.testing.assert_allclose(out[:, 3:], unit, rtol=0, atol=1e-15)
     for row, value, col in ((4, np.nan, 0), (2, np.inf, 5), (3, 1.01, 6)):
         bad = x.copy()
         bad[row, col] = value if col != 6 else bad[row, col] * value + 0.1

@@ -34,13 +34,13 @@ def fd_jacobian_tangent(model, x, eps=1e-6):
     m = model.manifold
     ex = m.tangent_basis(x)
     with torch.no_grad():
-        y = model(x)
+        y = model.psi(x)
         fy = m.tangent_basis(y)
         cols = []
         for a in range(m.dim):
             e = ex[:, a]
-            dp = m.logmap(y, model(m.expmap(x, eps * e)))
-            dm = m.logmap(y, model(m.expmap(x, -eps * e)))
+            dp = m.logmap(y, model.psi(m.expmap(x, eps * e)))
+            dm = m.logmap(y, model.psi(m.expmap(x, -eps * e)))
             cols.append(((dp - dm) / (2 * eps)))
     jac = torch.stack(cols, -1)  # (N, n, d): ambient images of e_a
     return ex, fy, fy @ jac
@@ -64,16 +64,16 @@ def test_exact_inverse(name, seed):
     model = _model(name, seed)
     x = _starts(model, 64, seed)
     with torch.no_grad():
-        y = model(x)
+        y = model.psi(x)
         assert (model.inverse(y) - x).abs().max() < INVERSE_ATOL
-        assert (model(model.inverse(x)) - x).abs().max() < INVERSE_ATOL
+        assert (model.psi(model.inverse(x)) - x).abs().max() < INVERSE_ATOL
 
 
 def test_exact_inverse_rk4():
     model = _model("S2", 0, solver="rk4")
     x = _starts(model, 32, 0)
     with torch.no_grad():
-        assert (model.inverse(model(x)) - x).abs().max() < INVERSE_ATOL
+        assert (model.inverse(model.psi(x)) - x).abs().max() < INVERSE_ATOL
 
 
 @pytest.mark.parametrize("name", list(MANIFOLDS))
@@ -85,7 +85,7 @@ def test_reversed_time_inverse_is_first_order(name):
         model = _model(name, 0, steps_per_chart=steps)
         x = _starts(model, 64, 0)
         with torch.no_grad():
-            errs.append((model.inverse(model(x), exact=False) - x).norm(dim=-1).max().item())
+            errs.append((model.inverse(model.psi(x), exact=False) - x).norm(dim=-1).max().item())
     assert 1.6 < errs[0] / errs[1] < 2.4, errs
     model = _model(name, 0)
     x = _starts(model, 64, 0)
@@ -117,7 +117,7 @@ def test_pullback_equals_constrained_pullback_on_s2(trained_gshape):
         with torch.no_grad():
             general = model.pullback(x)
             constrained = model.constrained_pullback(x)
-            y = model(x)
+            y = model.psi(x)
             v = model.manifold.proju(y, torch.randn(y.shape, dtype=y.dtype,
                                                     generator=torch.Generator().manual_seed(0)))
         a = (general @ v.unsqueeze(-1)).squeeze(-1)
@@ -154,7 +154,10 @@ def test_gradcheck_through_one_chart(name):
 
     def chart(x, w1):
         weights = [ws[0], w1] + ws[2:]
-        eta = lambda z, t, dz: F.mlp_jvp(weights, bs, z, t, dz)
+
+        def eta(z, t, dz):
+            return F.mlp_jvp(weights, bs, z, t, dz)
+
         z, dz = F.integrate(m, eta, x, frame, n_charts=1,
                             steps_per_chart=3)
         return z, dz
@@ -176,4 +179,4 @@ def test_euclidean_flow_pullback_is_jacobian_inverse():
     with torch.no_grad():
         jac = model.jacobian(x)
         assert torch.allclose(model.pullback(x), torch.linalg.inv(jac), atol=1e-9)
-        assert (model.inverse(model(x)) - x).abs().max() < INVERSE_ATOL
+        assert (model.inverse(model.psi(x)) - x).abs().max() < INVERSE_ATOL

@@ -38,9 +38,10 @@ def check_lyapunov(model, x0, steps, roll=rollout):
     traj = roll(model, x0, dt, steps)  # (S+1, N, n)
     with torch.no_grad():
         flat = traj.reshape(-1, m.ambient_dim)
-        y = model(flat).reshape(traj.shape)
+        y = model.psi(flat).reshape(traj.shape)
         v = m.logmap(model.latent_attractor.expand_as(y), y).norm(dim=-1) ** 2
-        step = dt * model.velocity(traj[:-1].reshape(-1, m.ambient_dim)).norm(dim=-1).reshape(v[:-1].shape)
+        speed = model.velocity(traj[:-1].reshape(-1, m.ambient_dim)).norm(dim=-1)
+        step = dt * speed.reshape(v[:-1].shape)
     d = m.dist(traj, model.attractor.expand_as(traj))
     outside = d[:-1] > step.clamp_min(1e-8)  # not yet within one step of the attractor
     bad = outside & ~(v[1:] < v[:-1])

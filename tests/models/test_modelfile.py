@@ -54,7 +54,7 @@ def test_roundtrip_answers_identically(name, tmp_path):
             assert type(other) is type(model) and other.kind == model.kind
             assert other.manifold == model.manifold and other.hyper == model.hyper
             assert torch.equal(other.velocity(x), model.velocity(x))
-            assert torch.equal(other(x), model(x))
+            assert torch.equal(other.psi(x), model.psi(x))
             assert torch.equal(other.attractor, model.attractor)
             assert other.metadata == model.metadata and other.dtype == model.dtype
 
@@ -77,39 +77,55 @@ def _pack(doc):
 
 def _bad_docs():
     out = {}
-    d = _doc(); name = next(iter(d["weights"]))
+    d = _doc()
+    name = next(iter(d["weights"]))
     d["weights"][name]["shape"] = d["weights"][name]["shape"][::-1] + [1]
     out["wrong shape"] = (d, "shape")
-    d = _doc(); w = d["weights"]["eta.weights.0"]
-    arr = np.frombuffer(w["data"], "<f8").copy(); arr[3] = np.nan
+    d = _doc()
+    w = d["weights"]["eta.weights.0"]
+    arr = np.frombuffer(w["data"], "<f8").copy()
+    arr[3] = np.nan
     w["data"] = arr.tobytes()
     out["NaN weight"] = (d, "non-finite")
-    d = _doc(); d["weights"]["eta.weights.0"]["data"] = pickle.dumps(
+    d = _doc()
+    d["weights"]["eta.weights.0"]["data"] = pickle.dumps(
         {"__reduce__": "os.system"})
     out["pickle as weight data"] = (d, "data bytes")
-    d = _doc(); d["metadata"] = {"payload": pickle.dumps(print)}
+    d = _doc()
+    d["metadata"] = {"payload": pickle.dumps(print)}
     out["pickle in metadata"] = (d, "not JSON")
-    d = _doc(); d["attractor"]["data"] = np.array([1.0, 1.0, 1.0]).tobytes()
+    d = _doc()
+    d["attractor"]["data"] = np.array([1.0, 1.0, 1.0]).tobytes()
     out["attractor off manifold"] = (d, "attractor")
-    d = _doc(); d["format"] = "something"
+    d = _doc()
+    d["format"] = "something"
     out["format"] = (d, "format")
-    d = _doc(); d["format_version"] = 99
+    d = _doc()
+    d["format_version"] = 99
     out["version"] = (d, "format_version")
-    d = _doc(); d["kind"] = "os.system"
+    d = _doc()
+    d["kind"] = "os.system"
     out["kind"] = (d, "kind")
-    d = _doc(); d["manifold"] = {"type": "torus"}
+    d = _doc()
+    d["manifold"] = {"type": "torus"}
     out["manifold"] = (d, "manifold")
-    d = _doc(); d["hyper"]["width"] = -3
+    d = _doc()
+    d["hyper"]["width"] = -3
     out["hyper"] = (d, "width")
-    d = _doc(); d["hyper"]["width"] = 16
+    d = _doc()
+    d["hyper"]["width"] = 16
     out["hyper/weights mismatch"] = (d, "shape")
-    d = _doc(); d["extra"] = 1
+    d = _doc()
+    d["extra"] = 1
     out["extra key"] = (d, "keys")
-    d = _doc(); del d["weights"]["eta.biases.0"]
+    d = _doc()
+    del d["weights"]["eta.biases.0"]
     out["missing weight"] = (d, "missing")
-    d = _doc(); d["weights"]["eta.weights.0"]["dtype"] = "object"
+    d = _doc()
+    d["weights"]["eta.weights.0"]["dtype"] = "object"
     out["dtype"] = (d, "dtype")
-    d = _doc(); d["weights"]["eta.weights.0"]["dtype"] = "float32"
+    d = _doc()
+    d["weights"]["eta.weights.0"]["dtype"] = "float32"
     out["mixed dtype"] = (d, "dtype")
     return out
 

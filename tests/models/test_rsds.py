@@ -34,8 +34,10 @@ def _random_magnitude(model, seed):
     with torch.no_grad():
         mag.centers.copy_(model.manifold.random_uniform(mag.centers.shape[0], generator=g,
                                                         center=model.attractor))
-        mag.weights.copy_(0.3 * torch.rand(mag.weights.shape, generator=g, dtype=mag.weights.dtype))
-        mag.log_sigma.copy_(torch.randn(mag.log_sigma.shape, generator=g, dtype=torch.float64) * 0.5)
+        mag.weights.copy_(0.3 * torch.rand(mag.weights.shape, generator=g,
+                                           dtype=mag.weights.dtype))
+        mag.log_sigma.copy_(torch.randn(mag.log_sigma.shape, generator=g,
+                                        dtype=torch.float64) * 0.5)
 
 
 @pytest.mark.parametrize("name", list(CASES))
@@ -60,7 +62,7 @@ def test_velocity_finite_at_cut_locus():
     att = _att("S2")
     for model in (RSDS(s2, att), RSDS.geodesic(s2, att)):
         with torch.no_grad():
-            v = model.velocity(torch.stack([-att, model.inverse(-model(att[None]))[0]]))
+            v = model.velocity(torch.stack([-att, model.inverse(-model.psi(att[None]))[0]]))
         assert torch.isfinite(v).all()
 
 
@@ -73,7 +75,7 @@ def test_geodesic_field():
     lg = R3S3.logmap(x, att.expand_as(x))
     d = lg.norm(dim=-1, keepdim=True)
     assert torch.allclose(v, 0.2 * torch.tanh(d / 0.05) * lg / d, atol=1e-12)
-    assert torch.allclose(model(x), x) and model.attractor.shape == (7,)
+    assert torch.allclose(model.psi(x), x) and model.attractor.shape == (7,)
     # it converges, without chattering, to the attractor
     traj = rollout(model, x[:8], dt=0.05, steps=400)
     dist = R3S3.dist(traj, att.expand_as(traj))
@@ -98,7 +100,7 @@ def test_lyapunov_decreases_along_rollouts_of_untrained_rsds(name):
     x0 = _starts(m, att, LYAP_STARTS, 5)
     traj = rollout(model, x0, LYAP_DT, LYAP_STEPS)  # (S+1, N, n)
     with torch.no_grad():
-        y = model(traj.reshape(-1, m.ambient_dim)).reshape(traj.shape)
+        y = model.psi(traj.reshape(-1, m.ambient_dim)).reshape(traj.shape)
         y_star = model.latent_attractor
         v_lyap = m.logmap(y_star.expand_as(y), y).norm(dim=-1) ** 2  # (S+1, N)
         step = LYAP_DT * model.velocity(traj[:-1].reshape(-1, m.ambient_dim)).norm(dim=-1)

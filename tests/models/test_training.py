@@ -56,7 +56,7 @@ def test_history_callback_early_stop_and_metadata(demos):
     meta = model.metadata
     assert [e for e, _ in seen] == [0, 1, 2, 3, 4]
     assert meta["epochs_run"] == 5 and meta["stopped_early"] is True
-    assert meta["loss_history"] == [l for _, l in seen]
+    assert meta["loss_history"] == [loss for _, loss in seen]
     assert meta["max_step_lipschitz"] < 1
     assert isinstance(model, RSDS) and len(meta["data_sha256"]) == 64
     assert torch.allclose(model.attractor, demos[0][0][-1], atol=1e-9)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from protocol import (
+    DEFAULT_PREFIX,
     SCHEMA_VERSION,
     ErrorCode,
     Keys,
@@ -17,6 +18,7 @@ from protocol import (
     error_payload,
     parse_error,
 )
+from protocol.config import key_prefix
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int64, np.uint8])
@@ -69,11 +71,13 @@ def test_decode_refuses_with_reason(payload, code, words):
 def test_decode_array_refuses_with_reason(obj, words):
     with pytest.raises(ProtocolError) as err:
         decode_array(obj, "x")
-    assert err.value.code == ErrorCode.MALFORMED and words in err.value.message and "x:" in err.value.message
+    assert err.value.code == ErrorCode.MALFORMED
+    assert words in err.value.message and "x:" in err.value.message
 
 
 def test_error_payload_round_trip():
-    assert parse_error(error_payload(ErrorCode.NOT_FOUND, "no such skill")) == ("not_found", "no such skill")
+    payload = error_payload(ErrorCode.NOT_FOUND, "no such skill")
+    assert parse_error(payload) == ("not_found", "no such skill")
     assert parse_error(b"Timeout")[0] == "timeout"
 
 
@@ -86,6 +90,17 @@ def test_keys_reject_wildcards_and_slashes():
             keys.velocity(bad)
     with pytest.raises(ValueError):
         Keys("rsds/*")
+
+
+def test_alive_keys_are_read_back_by_position_under_any_prefix(monkeypatch):
+    keys = Keys("lab/arm1")  # a prefix of two chunks
+    key = keys.alive("skill_server", "abc")
+    assert key == "lab/arm1/alive/skill_server/abc"
+    assert (keys.name_at(key, 1), keys.name_at(key, 2)) == ("skill_server", "abc")
+    monkeypatch.delenv("RSDS_PREFIX", raising=False)
+    assert key_prefix() == DEFAULT_PREFIX == Keys().prefix
+    monkeypatch.setenv("RSDS_PREFIX", "lab")
+    assert key_prefix() == "lab"
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32, np.uint8])

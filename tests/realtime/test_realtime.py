@@ -46,13 +46,15 @@ def worker():
     normal_priority()
     seen['after_normal'] = os.sched_getscheduler(0)
 t = threading.Thread(target=worker); t.start(); t.join()
-print(ok, before, os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, seen['inherited'], seen['after_normal'])
+print(ok, before, os.sched_getscheduler(0), os.sched_getparam(0).sched_priority,
+      seen['inherited'], seen['after_normal'])
 """
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux scheduling API")
 def test_fifo_is_set_inherited_by_new_threads_and_undone_by_normal_priority():
-    out = subprocess.run([sys.executable, "-c", CHILD], cwd=REPO, capture_output=True, text=True, timeout=60)
+    out = subprocess.run([sys.executable, "-c", CHILD], cwd=REPO, capture_output=True, text=True,
+                         timeout=60)
     assert out.returncode == 0, out.stderr
     ok, before, now, prio, inherited, after = out.stdout.split()
     if ok == "True":
@@ -64,8 +66,8 @@ def test_fifo_is_set_inherited_by_new_threads_and_undone_by_normal_priority():
 
 
 def test_bad_priority_on_the_command_line_is_refused(zenoh_env):
-    out = subprocess.run([sys.executable, "-m", "apps.cli", "serve", "skill-server", "--realtime-priority", "120"],
-                         cwd=REPO, env=zenoh_env, capture_output=True, text=True, timeout=120)
+    cmd = [sys.executable, "-m", "apps.cli", "serve", "skill-server", "--realtime-priority", "120"]
+    out = subprocess.run(cmd, cwd=REPO, env=zenoh_env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "--realtime-priority" in out.stderr and "0 (off) to 98" in out.stderr
 
@@ -85,7 +87,8 @@ def test_skill_server_serves_under_fifo(processes, zenoh_env):
                 policies[int(task.name)] = os.sched_getscheduler(int(task.name))
             except OSError:  # a thread that ended meanwhile
                 pass
-    permitted = "SCHED_FIFO priority 3" in proc.log_path.read_text(errors="replace") or _wait_log(proc)
+    log = proc.log_path.read_text(errors="replace")
+    permitted = "SCHED_FIFO priority 3" in log or _wait_log(proc)
     if permitted:
         assert policies[proc.pid] == os.SCHED_FIFO
         # Zenoh's threads inherited it; the model loader went back to normal scheduling

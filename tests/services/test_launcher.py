@@ -39,7 +39,9 @@ def rsds(env, root, *args, timeout=120):
 
 def test_compose_file_is_compose_specification():
     doc = yaml.safe_load(DEFAULT_COMPOSE.read_text())
-    assert set(doc) <= {"name", "services", "networks", "volumes", "configs", "secrets"} | {k for k in doc if k.startswith("x-")}
+    extensions = {k for k in doc if k.startswith("x-")}
+    top_level = {"name", "services", "networks", "volumes", "configs", "secrets"}
+    assert set(doc) <= top_level | extensions
     for name, service in doc["services"].items():
         for required in ("command", "environment", "healthcheck", "restart"):
             assert required in service, f"{name} lacks {required}"
@@ -51,12 +53,15 @@ def test_compose_file_is_compose_specification():
 def test_variables_without_a_value_pass_through(tmp_path):
     doc = tmp_path / "compose.yaml"
     doc.write_text("services:\n"
-                   "  a:\n    command: [rsds, serve, sim]\n    environment:\n      KEEP: '1'\n      FROM_CALLER:\n"
-                   "  b:\n    command: [rsds, serve, sim]\n    environment: [KEEP=2, FROM_CALLER]\n")
+                   "  a:\n    command: [rsds, serve, sim]\n"
+                   "    environment:\n      KEEP: '1'\n      FROM_CALLER:\n"
+                   "  b:\n    command: [rsds, serve, sim]\n"
+                   "    environment: [KEEP=2, FROM_CALLER]\n")
     specs = load_compose(doc)
     assert specs["a"].environment == {"KEEP": "1"} and specs["b"].environment == {"KEEP": "2"}
     real = load_compose()
-    assert "RSDS_REALTIME_PRIORITY" not in real["skill-server"].environment  # off unless the caller sets it
+    # off unless the caller sets it
+    assert "RSDS_REALTIME_PRIORITY" not in real["skill-server"].environment
 
 
 def test_bad_compose_is_refused(tmp_path):
@@ -80,7 +85,8 @@ def test_up_detached_serves_restarts_on_crash_and_down_leaves_nothing(zenoh_env,
             client.wait_for(timeout=STARTUP_TIMEOUT)
             v1 = client.velocity("geodesic", STATE)
             status = rsds(zenoh_env, root, "status")
-            assert status.returncode == 0 and "skill-server" in status.stdout and "RUNNING" in status.stdout
+            assert status.returncode == 0 and "skill-server" in status.stdout
+            assert "RUNNING" in status.stdout
             (info,) = stack.processes()
             child = info["pid"]
             os.kill(child, signal.SIGKILL)  # a crash: supervisor must restart it
@@ -108,14 +114,18 @@ def test_up_detached_serves_restarts_on_crash_and_down_leaves_nothing(zenoh_env,
         down = rsds(zenoh_env, root, "down")
     assert down.returncode == 0 and "stopped" in down.stdout
     for pid in (supervisord, child, new_child):
-        assert not alive(pid), f"process {pid} survived rsds down: {open(f'/proc/{pid}/cmdline').read()!r} {open(f'/proc/{pid}/stat').read()!r} of {(supervisord, child, new_child)}"
+        assert not alive(pid), (f"process {pid} survived rsds down: "
+                                f"{open(f'/proc/{pid}/cmdline').read()!r} "
+                                f"{open(f'/proc/{pid}/stat').read()!r} "
+                                f"of {(supervisord, child, new_child)}")
     assert rsds(zenoh_env, root, "status").returncode == 3
 
 
 def test_up_in_foreground_stops_everything_on_ctrl_c(zenoh_env, tmp_path):
     root = tmp_path / "fg"
     root.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "--root", str(root), "up", "skill-server"],
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "--root", str(root), "up",
+                             "skill-server"],
                             env=zenoh_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     stack = Stack(root)
     try:

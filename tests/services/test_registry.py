@@ -1,5 +1,5 @@
-"""The skill server's serving path without a network: HostedSkill.reply against the general
-path (check_states, velocity, encode), on the built-in and the shipped learned skill."""
+"""The skill server's serving path without a network: HostedSkill.reply against the model's
+own torch velocity (the training path), on the built-in and the shipped learned skill."""
 
 from __future__ import annotations
 
@@ -7,11 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from protocol import ProtocolError, decode, decode_array, encode, encode_array
 from services.skill_server.registry import SCRATCH_MAX_STATES, SkillRegistry, builtin_skills
 
 SHIPPED = Path(__file__).resolve().parents[2] / "skills" / "shipped"
+# The compiled kernels (models/fast) against the torch model: the same maths in another order.
+VELOCITY_ATOL = 1e-9  # in the model's velocity units (speed ~ 1), as tests/models/test_fast.py
 
 
 @pytest.fixture(scope="module")
@@ -37,17 +40,21 @@ def on_the_wire(x: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("skill", ["geodesic", "grasp"])
-@pytest.mark.parametrize("shape", [(7,), (1, 7), (5, 7), (SCRATCH_MAX_STATES, 7), (SCRATCH_MAX_STATES + 1, 7)])
-def test_reply_equals_the_general_path(registry, skill, shape):
+@pytest.mark.parametrize("shape", [(7,), (1, 7), (5, 7), (SCRATCH_MAX_STATES, 7),
+                                   (SCRATCH_MAX_STATES + 1, 7)])
+def test_reply_equals_the_training_path(registry, skill, shape):
     hosted = registry.get(skill)
     x = poses(int(np.prod(shape)) // 7, seed=len(shape) + shape[0], drift=5e-5).reshape(shape)
     for states in (on_the_wire(x), on_the_wire(x.astype(np.float32))):
         reply = decode(hosted.reply(states))
-        expected = hosted.velocity(hosted.check_states(states))
+        with torch.no_grad():  # the states as the model sees them: in float64, on the manifold
+            on_manifold = hosted.model.manifold.projx(torch.from_numpy(x.reshape(-1, 7).astype(
+                states.dtype).astype(np.float64)))
+            expected = hosted.model.velocity(on_manifold).numpy()
         assert reply["skill"] == skill and reply["model_version"] == hosted.version
         xdot = decode_array(reply["xdot"], "xdot")
         assert xdot.shape == expected.shape and xdot.dtype == expected.dtype
-        np.testing.assert_allclose(xdot, expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(xdot, expected, rtol=0, atol=VELOCITY_ATOL)
         assert np.abs(xdot).max() > 1e-3  # away from the goal: a real velocity
 
 
@@ -64,7 +71,8 @@ def test_reused_buffers_do_not_leak_between_replies(registry):
 BAD = [
     ("NaN in row 2", lambda x: x.__setitem__((2, 1), np.nan), "state 2 contains NaN or Inf"),
     ("Inf in row 0", lambda x: x.__setitem__((0, 4), -np.inf), "state 0 contains NaN or Inf"),
-    ("non-unit quaternion in row 3", lambda x: x.__setitem__((3, 6), x[3, 6] + 0.01), "state 3 is off R3xS3"),
+    ("non-unit quaternion in row 3", lambda x: x.__setitem__((3, 6), x[3, 6] + 0.01),
+     "state 3 is off R3xS3"),
 ]
 
 

@@ -90,7 +90,8 @@ def test_push_leads_to_a_new_path_and_still_converges(stack):
     assert plain.succeeded and pushed.succeeded, (plain, pushed)
     # compare the two tool paths at equal times: the pushed one departs (no snap back) ...
     t = pushed.records["time"].reshape(-1)
-    a = np.array([np.interp(t, plain.records["time"].reshape(-1), plain.records["measured"][:, i]) for i in range(3)]).T
+    t_plain = plain.records["time"].reshape(-1)
+    a = np.array([np.interp(t, t_plain, plain.records["measured"][:, i]) for i in range(3)]).T
     deviation = np.linalg.norm(pushed.records["measured"][:, :3] - a, axis=1)
     assert deviation.max() > 0.01, f"the push moved the tool by only {deviation.max() * 1e3:.1f} mm"
     # ... and the commanded jerk stays within the configured limits throughout
@@ -111,7 +112,8 @@ def test_push_leads_to_a_new_path_and_still_converges(stack):
 )
 def test_bad_goals_are_refused_with_a_reason(stack, goal, words):
     client, _, _ = stack
-    # the client's own Pose check refuses some early; the raw request must be refused by the service too
+    # the client's own Pose check refuses some early; the raw request must be refused by the
+    # service too
     msg = {"skill": "geodesic", "goal": goal}
     with pytest.raises(InvalidRequest, match=words):
         client._request(client.keys.robot("panda", "execute"), msg, 5.0)

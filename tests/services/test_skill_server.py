@@ -48,9 +48,10 @@ def test_velocity_is_the_geodesic_field(server):
     q = rng.normal(size=(64, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     x = np.hstack([p, q])
-    xdot, version = client.velocity("geodesic", x, with_version=True)
+    reply = client.velocity_with_version("geodesic", x)
+    xdot, version = reply.xdot, reply.model_version
     assert xdot.shape == x.shape and version >= 1
-    for xi, vi in zip(x, xdot):
+    for xi, vi in zip(x, xdot, strict=True):
         # tangent to S^3 at q, and parallel to Log_x(x*) (the product's log map) with positive speed
         assert abs(vi[3:] @ xi[3:]) < 1e-9
         log = np.concatenate([GOAL[:3] - xi[:3], quat_log_direction(xi[3:], GOAL[3:])])
@@ -107,18 +108,24 @@ def test_unknown_skill_is_refused(server):
 RAW_PAYLOADS = [
     ("not msgpack", b"\xc1\x00\xff", "malformed", "msgpack"),
     ("not a map", msgpack.packb([1, 2]), "malformed", "map"),
-    ("wrong schema version", msgpack.packb({"v": SCHEMA_VERSION + 1, "x": 0}), "unsupported_version", "version"),
+    ("wrong schema version", msgpack.packb({"v": SCHEMA_VERSION + 1, "x": 0}),
+     "unsupported_version", "version"),
     ("no x", msgpack.packb({"v": SCHEMA_VERSION}), "malformed", "missing field"),
-    ("x not an array", msgpack.packb({"v": SCHEMA_VERSION, "x": [1, 2, 3]}), "malformed", "array map"),
-    ("bytes do not fit", msgpack.packb({"v": SCHEMA_VERSION, "x": {"dtype": "<f8", "shape": [1, 7], "data": b"12"}}),
+    ("x not an array", msgpack.packb({"v": SCHEMA_VERSION, "x": [1, 2, 3]}), "malformed",
+     "array map"),
+    ("bytes do not fit",
+     msgpack.packb({"v": SCHEMA_VERSION, "x": {"dtype": "<f8", "shape": [1, 7], "data": b"12"}}),
      "malformed", "do not fit"),
-    ("integer states", msgpack.packb({"v": SCHEMA_VERSION, "x": {"dtype": "<i8", "shape": [1, 7], "data": b"\0" * 56}}),
+    ("integer states",
+     msgpack.packb({"v": SCHEMA_VERSION,
+                    "x": {"dtype": "<i8", "shape": [1, 7], "data": b"\0" * 56}}),
      "invalid_argument", "float"),
     ("no payload", None, "malformed", "no payload"),
 ]
 
 
-@pytest.mark.parametrize("case, payload, code, words", RAW_PAYLOADS, ids=[c[0] for c in RAW_PAYLOADS])
+@pytest.mark.parametrize("case, payload, code, words", RAW_PAYLOADS,
+                         ids=[c[0] for c in RAW_PAYLOADS])
 def test_malformed_payloads_get_error_replies(server, case, payload, code, words):
     client, _ = server
     key = Keys(client.keys.prefix).velocity("geodesic")
@@ -174,14 +181,16 @@ def test_concurrent_queries_each_get_their_own_answer(server):
     def on_reply(i):
         def cb(reply):
             with lock:
-                answers[i] = decode_array(decode(reply.ok.payload.to_bytes())["xdot"]) if reply.ok else None
+                answers[i] = (decode_array(decode(reply.ok.payload.to_bytes())["xdot"])
+                              if reply.ok else None)
                 if len(answers) == len(x):
                     done.set()
         return cb
 
     key = client.keys.velocity("geodesic")
     for i in range(len(x)):
-        client.session.get(key, handler=on_reply(i), payload=encode({"x": encode_array(x[i:i + 1])}), timeout=10.0)
+        client.session.get(key, handler=on_reply(i),
+                           payload=encode({"x": encode_array(x[i:i + 1])}), timeout=10.0)
     assert done.wait(30), f"{len(answers)} of {len(x)} answered"
     for i in range(len(x)):
         assert answers[i] is not None, f"query {i} got an error"

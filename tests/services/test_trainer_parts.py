@@ -9,9 +9,10 @@ import pickle
 import numpy as np
 import pytest
 
+from models.manifolds import ON_MANIFOLD_ATOL
 from protocol import ErrorCode, ProtocolError
+from services.model_store import ModelStore
 from services.trainer.demofile import DemoFileError, load_demos, save_demos
-from services.trainer.store import ModelStore
 from services.trainer.validation import (
     SETTINGS,
     check_demos,
@@ -46,7 +47,8 @@ def refusal(fn, *args) -> str:
 def test_good_demonstrations_pass_projected():
     m = check_manifold(S2)
     x, v = good_demos()[0]
-    noisy = [(x * 1.0002, v + 0.01 * x)] + good_demos()[1:]  # slightly off: projected back
+    # slightly off (within the tolerance, models.manifolds.ON_MANIFOLD_ATOL): projected back
+    noisy = [(x * (1 + 0.2 * ON_MANIFOLD_ATOL), v + 0.5 * ON_MANIFOLD_ATOL * x)] + good_demos()[1:]
     out = check_demos(noisy, m)
     np.testing.assert_allclose(np.linalg.norm(out[0][0], axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(np.sum(out[0][0] * out[0][1], axis=1), 0.0, atol=1e-12)
@@ -55,12 +57,16 @@ def test_good_demonstrations_pass_projected():
 BAD_DEMOS = [
     ("empty list", lambda: [], "no demonstrations"),
     ("empty demonstration", lambda: [(np.zeros((0, 3)), np.zeros((0, 3)))], "is empty"),
-    ("NaN", lambda: [good_demos()[0]] + [(np.where(np.arange(3) == 1, np.nan, good_demos()[1][0]), good_demos()[1][1])],
+    ("NaN", lambda: [good_demos()[0]]
+     + [(np.where(np.arange(3) == 1, np.nan, good_demos()[1][0]), good_demos()[1][1])],
      "NaN or Inf"),
     ("wrong dimension", lambda: [(np.ones((5, 2)), np.ones((5, 2)))], "wrong dimension"),
-    ("off the manifold", lambda: [(2.0 * good_demos()[0][0], good_demos()[0][1])], "off the manifold"),
-    ("single sample", lambda: [(good_demos()[0][0][-1:], good_demos()[0][1][-1:])], "single sample"),
-    ("inconsistent goals", lambda: good_demos() + [(arc_demo(1.0)[0][::-1].copy(), arc_demo(1.0)[1])],
+    ("off the manifold", lambda: [(2.0 * good_demos()[0][0], good_demos()[0][1])],
+     "off the manifold"),
+    ("single sample", lambda: [(good_demos()[0][0][-1:], good_demos()[0][1][-1:])],
+     "single sample"),
+    ("inconsistent goals",  # one demonstration run backwards: it ends at another goal
+     lambda: good_demos() + [(arc_demo(1.0)[0][::-1].copy(), -arc_demo(1.0)[1][::-1])],
      "inconsistent goals"),
     ("shape mismatch", lambda: [(good_demos()[0][0], good_demos()[0][1][:-1])], "do not match"),
     ("integers", lambda: [(np.ones((5, 3), dtype=np.int64), np.ones((5, 3)))], "float"),
@@ -96,7 +102,7 @@ def test_demo_file_round_trip_without_pickle(tmp_path):
     path = save_demos(tmp_path / "d.npz", S2, good_demos(), dt=0.01)
     manifold, demos = load_demos(path)
     assert manifold == S2 and len(demos) == 3
-    for (x, v), (x0, v0) in zip(demos, good_demos()):
+    for (x, v), (x0, v0) in zip(demos, good_demos(), strict=True):
         np.testing.assert_array_equal(x, x0)
         np.testing.assert_array_equal(v, v0)
 
@@ -104,7 +110,8 @@ def test_demo_file_round_trip_without_pickle(tmp_path):
 def test_demo_file_refusals(tmp_path):
     bad = tmp_path / "bad.npz"
     with open(bad, "wb") as f:  # an object array needs pickle: refused
-        np.savez(f, manifold=np.array(json.dumps(S2)), positions_0=np.array([object()]), velocities_0=np.zeros((2, 3)))
+        np.savez(f, manifold=np.array(json.dumps(S2)), positions_0=np.array([object()]),
+                 velocities_0=np.zeros((2, 3)))
     with pytest.raises(DemoFileError, match="pickle|float"):
         load_demos(bad)
     with open(bad, "wb") as f:
@@ -145,8 +152,10 @@ def test_skill_server_loads_the_newest_valid_version_of_each_skill(tmp_path):
     folder = tmp_path / "models" / "arc"
     folder.mkdir(parents=True)
     for version in (1, 2, 10):
-        (folder / f"{version}.rsds").write_bytes(geodesic_bytes("arc", version, manifold="S2", speed=version))
-    (folder / "11.rsds").write_bytes(geodesic_bytes("arc", 11, manifold="S2")[:-40])  # truncated newest
+        (folder / f"{version}.rsds").write_bytes(geodesic_bytes("arc", version, manifold="S2",
+                                                                speed=version))
+    # a truncated newest version
+    (folder / "11.rsds").write_bytes(geodesic_bytes("arc", 11, manifold="S2")[:-40])
     (folder / ".incoming-abc.tmp").write_bytes(b"half a file")
     registry = SkillRegistry()
     assert registry.load_dir(tmp_path / "models") == 1
@@ -154,7 +163,7 @@ def test_skill_server_loads_the_newest_valid_version_of_each_skill(tmp_path):
 
 
 def test_a_trained_model_is_validated_before_it_is_stored(tmp_path):
-    from services.trainer.service import ModelInvalid, validate_model
+    from services.trainer.model_check import ModelInvalid, validate_model
     from tests.services.trainer_helpers import geodesic_bytes
 
     path = tmp_path / "model.rsds"

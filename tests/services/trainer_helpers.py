@@ -24,7 +24,8 @@ def geodesic_bytes(skill: str, version: int, *, speed: float = 1.0, manifold: st
 
     m = Product(Euclidean(3), Sphere(3)) if manifold == "pose" else Sphere(2)
     goal = POSE_GOAL if manifold == "pose" else NORTH
-    model = models.RSDS.geodesic(m, torch.as_tensor(goal if attractor is None else attractor), speed=speed)
+    model = models.RSDS.geodesic(m, torch.as_tensor(goal if attractor is None else attractor),
+                                 speed=speed)
     model.metadata.update({"skill": skill, "version": version})
     return models.model_to_bytes(model)
 
@@ -41,7 +42,8 @@ def client_for(env: dict, timeout: float = 5.0) -> SkillClient:
 
 
 def wait_served(client: SkillClient, skill: str, version: int, timeout: float = 30.0):
-    """Block until a skill server answers ``skill`` at ``version`` (or newer); return the version."""
+    """Block until a skill server answers ``skill`` at ``version`` (or newer); return the
+    version."""
     deadline = time.monotonic() + timeout
     while True:
         try:
@@ -50,7 +52,8 @@ def wait_served(client: SkillClient, skill: str, version: int, timeout: float = 
             served = {}
         if served.get(skill, 0) >= version:
             return served[skill]
-        assert time.monotonic() < deadline, f"{skill} v{version} not served within {timeout} s (serving {served})"
+        assert time.monotonic() < deadline, \
+            f"{skill} v{version} not served within {timeout} s (serving {served})"
         time.sleep(0.1)
 
 
@@ -62,5 +65,6 @@ def wait_log(path: Path, words: str, timeout: float = 20.0, start: int = 0) -> s
         for line in text.splitlines():
             if words in line:
                 return line
-        assert time.monotonic() < deadline, f"{words!r} not in {path.name} within {timeout} s:\n{text[-2000:]}"
+        assert time.monotonic() < deadline, \
+            f"{words!r} not in {path.name} within {timeout} s:\n{text[-2000:]}"
         time.sleep(0.1)

@@ -97,7 +97,7 @@ def test_push_during_motion_gives_a_new_path_and_converges(robot, skill):
     for push in (False, True):
         robot.reset()
         ex = Executor(robot, FunctionSource(velocity), GOAL, attractor)
-        for k in range(300):
+        for _ in range(300):
             ex.step()
         if push:
             robot.sim.apply_wrench([0.0, 0.0, 30.0], [0.0, 0.0, 0.0], 0.2)  # N, s
@@ -246,7 +246,8 @@ def test_pipelined_lockstep_converges_reproducibly_one_period_behind(robot, skil
     query period later. It still waits for every answer (reproducible) and still converges."""
     attractor, velocity = skill
     runs = []
-    for make in (lambda: FunctionSource(velocity), lambda: ThreadedSource(velocity, latency_s=2e-4)):
+    for make in (lambda: FunctionSource(velocity),
+                 lambda: ThreadedSource(velocity, latency_s=2e-4)):
         robot.reset()
         source = make()
         ex = Executor(robot, source, GOAL, attractor, options=ExecutorOptions(pipeline=True))
@@ -258,4 +259,5 @@ def test_pipelined_lockstep_converges_reproducibly_one_period_behind(robot, skil
         assert_jerk_within_limits(ex)
         assert ex.answers == ex.ticks - 1  # the last query's answer is never needed
         runs.append(ex.records().measured)
-    np.testing.assert_allclose(runs[0], runs[1], atol=1e-12)  # the same answers, whatever their delay
+    # the same answers, whatever their delay
+    np.testing.assert_allclose(runs[0], runs[1], atol=1e-12)

@@ -19,7 +19,7 @@ def test_geodesic_distance_to_goal_is_scaled_planar_distance(name):
     skill = load_shape(name, subsample=1)
     raw = planar_demos(name)
     order = [i for i in range(7) if i != skill.held_out] + [skill.held_out]
-    for (x, _), i in zip(skill.demos, order):
+    for (x, _), i in zip(skill.demos, order, strict=True):
         planar = torch.as_tensor(raw[i][0])
         d = S2.dist(x, skill.goal.expand_as(x))
         torch.testing.assert_close(d, skill.scale * planar.norm(dim=-1), rtol=0, atol=DIST_ATOL)
@@ -53,7 +53,7 @@ def test_skill_layout_and_velocities():
     x_test = skill.test_demo[0]
     assert x_test.shape == (101, 3)  # 0, 10, ..., 990 and the last sample 999
     torch.testing.assert_close(x_test[0], to_sphere(torch.as_tensor(raw_test[0]), skill.scale))
-    for (x, v), t in zip(skill.demos, skill.times):
+    for (x, v), t in zip(skill.demos, skill.times, strict=True):
         S2.assert_point(x, atol=1e-12)
         assert S2.check_tangent(x, v, atol=TANGENT_ATOL) is None
         torch.testing.assert_close(x[-1], skill.goal)

@@ -1,5 +1,8 @@
 """The model store: ``<root>/<skill>/<version>.rsds``, written atomically, versions 1, 2, ...
 
+The trainer writes it; the skill server reads the same layout (``version_of``) from its model
+directories.
+
 A version is installed by writing a hidden temporary file in the skill's folder and hard-linking
 it to its final name: ``os.link`` never replaces an existing file, so two trainers sharing one
 store cannot both take a version, and a reader sees a whole file or none. (Where hard links are
@@ -23,6 +26,17 @@ _VERSION_FILE = re.compile(r"^(\d+)\.rsds$")
 _TEMP_PREFIX = ".incoming-"
 
 
+def version_of(file_name: str) -> int | None:
+    """The version a store file's name gives (``<version>.rsds``), or None for another name."""
+    match = _VERSION_FILE.match(file_name)
+    return int(match.group(1)) if match else None
+
+
+def version_file(version: int) -> str:
+    """The file name of ``version`` in a skill's folder."""
+    return f"{int(version)}.rsds"
+
+
 class ModelStore:
     """Versioned model files under ``root``."""
 
@@ -38,13 +52,14 @@ class ModelStore:
         folder = self.root / check_name("skill", skill)
         if not folder.is_dir():
             return []
-        found = (_VERSION_FILE.match(p.name) for p in folder.iterdir())
-        return sorted(int(m.group(1)) for m in found if m)
+        found = (version_of(p.name) for p in folder.iterdir())
+        return sorted(v for v in found if v is not None)
 
     def path(self, skill: str, version: int) -> Path:
-        return self.root / check_name("skill", skill) / f"{int(version)}.rsds"
+        return self.root / check_name("skill", skill) / version_file(version)
 
-    def newest(self, skill: str, valid: Callable[[bytes], bool] | None = None) -> tuple[int, bytes] | None:
+    def newest(self, skill: str,
+               valid: Callable[[bytes], bool] | None = None) -> tuple[int, bytes] | None:
         """(version, file bytes) of the newest version (that ``valid`` accepts), or None."""
         for version in reversed(self.versions(skill)):
             try:

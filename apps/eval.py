@@ -1,0 +1,147 @@
+"""``rsds eval lasa``: the command line of the paper's LASA-on-S^2 study (``skills.study``).
+
+    rsds eval lasa [--shapes S ...] [--seeds N] [--epochs N] [--subsample K] [--jobs J] --out DIR
+
+It writes to DIR what ``skills.study.run`` writes (results.csv, results.md, the figures and
+the models) and prints the table on stdout.  ``--resume`` continues an interrupted study,
+``--first-seed`` splits the seeds over several runs (concatenate their results.csv, then
+``--summarize``), ``--reuse-models`` evaluates the saved models again instead of training.
+Defaults are those of ``skills.study.LasaStudy`` and ``models.TrainSettings`` (the paper's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from models import MODEL_KINDS, TrainSettings
+from skills import study as lasa_study
+from skills.lasa import PAPER_SHAPES
+from skills.report import results_table
+
+DEFAULTS = {f.name: f.default for f in dataclasses.fields(lasa_study.LasaStudy)
+            if f.default is not dataclasses.MISSING}
+TRAINING = TrainSettings()  # the library's defaults are the paper's
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _radians(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of radians, got {text!r}") from None
+
+
+def _add_lasa_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--shapes", nargs="+", default=list(PAPER_SHAPES), metavar="SHAPE",
+                   help="LASA shapes (default: the paper's seven: %(default)s)")
+    p.add_argument("--methods", nargs="+", default=list(MODEL_KINDS), choices=MODEL_KINDS,
+                   metavar="METHOD",
+                   help=f"methods to evaluate (default: all; {', '.join(MODEL_KINDS)})")
+    p.add_argument("--seeds", type=_positive_int, default=DEFAULTS["seeds"],
+                   help="N seeds (default %(default)s)")
+    p.add_argument("--first-seed", type=int, default=DEFAULTS["first_seed"],
+                   help="seeds are FIRST..FIRST+N-1 (default %(default)s); lets runs split "
+                        "the seeds")
+    p.add_argument("--epochs", type=_positive_int, default=TRAINING.epochs,
+                   help="training epochs (default %(default)s, the paper's)")
+    p.add_argument("--lr", type=float, default=TRAINING.lr,
+                   help="Adam learning rate (default %(default)g)")
+    p.add_argument("--lr-decay-epoch", type=int, default=None,
+                   help="epoch of the x0.1 learning-rate decay (default: half of --epochs, "
+                        "the paper's 1000 of 2000)")
+    p.add_argument("--subsample", type=_positive_int, default=DEFAULTS["subsample"],
+                   help="keep every k-th of the 1000 samples per demonstration (default "
+                        "%(default)s)")
+    p.add_argument("--radius", type=_radians, default=DEFAULTS["radius"],
+                   help="geodesic radius (rad) of a shape's farthest sample (default %(default)s)")
+    p.add_argument("--n-starts", type=_positive_int, default=DEFAULTS["n_starts"],
+                   help="uniform starts of the success rate (default %(default)s)")
+    p.add_argument("--jobs", type=_positive_int, default=DEFAULTS["jobs"],
+                   help="parallel worker processes, one torch thread each (default %(default)s)")
+    p.add_argument("--train-projected", action="store_true",
+                   help="train Projected EuclideanFlow as a model of its own instead of "
+                        "projecting the EuclideanFlow model (the paper's way)")
+    p.add_argument("--figures", choices=lasa_study.FIGURES, default=DEFAULTS["figures"],
+                   help="which seeds get field and stability pictures (default first-seed: "
+                        "seed 0 only)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the rows already in DIR/results.csv and skip their units")
+    p.add_argument("--reuse-models", action="store_true",
+                   help="evaluate DIR/models/<shape>_<method>_s<seed>.rsds where it exists "
+                        "instead of training (train_time_s then comes from its metadata)")
+    p.add_argument("--summarize", action="store_true",
+                   help="train nothing: rewrite DIR/results.md and DIR/fig_metrics.png from "
+                        "DIR/results.csv (e.g. after concatenating the rows of split runs)")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rsds eval", description="Reproduce the paper's studies.")
+    sub = parser.add_subparsers(dest="study", required=True, metavar="STUDY")
+    p = sub.add_parser("lasa", help="LASA handwriting on S^2: RSDS vs (Projected) EuclideanFlow",
+                       description="Train and evaluate RSDS, EuclideanFlow and Projected "
+                                   "EuclideanFlow on LASA shapes projected onto S^2.")
+    _add_lasa_options(p)
+    parser.lasa_parser = p  # for errors found after parsing (shape names, ranges)
+    return parser
+
+
+def parse_args(argv: list[str]) -> tuple[lasa_study.LasaStudy, argparse.Namespace]:
+    """The study the command asks for, and the parsed options; exit 2 with a clear message
+    on bad options (``LasaStudy`` and ``TrainSettings`` say what is wrong)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.lr_decay_epoch is None:
+        args.lr_decay_epoch = max(1, args.epochs // 2)
+    args.shapes = list(dict.fromkeys(args.shapes))
+    try:
+        training = TrainSettings(epochs=args.epochs, lr=args.lr,
+                                 lr_decay_epoch=args.lr_decay_epoch, samples_per_demo=None)
+        study = lasa_study.LasaStudy(
+            out=args.out, training=training, shapes=tuple(args.shapes),
+            methods=tuple(args.methods), seeds=args.seeds, first_seed=args.first_seed,
+            subsample=args.subsample, radius=args.radius, n_starts=args.n_starts,
+            jobs=args.jobs, train_projected=args.train_projected, figures=args.figures,
+            resume=args.resume, reuse_models=args.reuse_models)
+    except ValueError as exc:
+        parser.lasa_parser.error(str(exc))
+    return study, args
+
+
+def main(argv: list[str]) -> int:
+    study, args = parse_args(argv)
+    command = f"rsds eval {' '.join(argv)}"
+    # results.md records the command's own options, as given (the seeds, not each unit's)
+    record = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    record["argv"] = list(argv)
+    if args.summarize:
+        try:
+            rows = lasa_study.summarize(study, command=command, record=record)
+        except ValueError as exc:
+            print(f"rsds eval lasa: {exc}", file=sys.stderr)
+            return 1
+        print(results_table(rows))
+        return 0
+    rows = lasa_study.run(study, command=command, record=record)
+    print(results_table(rows))
+    out = study.out
+    print(f"wrote {out / 'results.csv'}, {out / 'results.md'} and pictures in {out}",
+          file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

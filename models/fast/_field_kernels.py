@@ -1,0 +1,287 @@
+"""Numba kernels of the velocity field: chart steps, psi with its differential, the pullback
+solve, the magnitude, one state's velocity and the batch entry points.
+
+Each mirrors a torch function (named in its docstring) on one state.  The model comes as three
+tuples (built by ``field.FastField``):
+
+    psi    (lay, fdim, has_flow, net, charts, y_star): the flow manifold's layout
+           (ftype, fstart, fsize) and dims, the MLP (``_mlp_kernels``), charts =
+           (n_charts, steps_per_chart, rk4), y* = psi(x*)
+    mag    (lay, product, centers, sigma, weights, speed, kappa_max, goal_radius, attractor):
+           the RBF magnitude on its manifold and the goal factor
+    output (lay, project): the data manifold and whether the velocity is projected onto it
+
+Work arrays are allocated once per batch call (``_workspace``), not per state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ._manifold_kernels import (
+    SPHERE,
+    chart_velocity_jvp_inplace,
+    dist,
+    expmap_jvp,
+    proju_inplace,
+    proju_jvp_inplace,
+    safe_norm,
+    tangent_basis,
+    unit_log,
+)
+from ._mlp_kernels import mlp_jvp
+
+
+# --- the discrete psi with its exact differential (flow.integrate) -------------------------------
+@njit(cache=True)
+def chart_field(lay, net, c, w, t, dc, dw, at_centre, out, dout, ws):
+    """F_c(w, t) and its derivative into out, dout (``flow.chart_field``);
+    ws = (z, dz, cache, mlp work)."""
+    ftype, fstart, fsize = lay
+    z, dz, cache, mw = ws
+    if at_centre:
+        mlp_jvp(net, c, t, dc, out, dout, mw)
+        proju_jvp_inplace(ftype, fstart, fsize, c, out, dc, dout)
+        return
+    expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache)
+    mlp_jvp(net, z, t, dz, out, dout, mw)
+    proju_jvp_inplace(ftype, fstart, fsize, z, out, dz, dout)
+    chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, out, dc, dw, dout, cache)
+
+
+@njit(cache=True)
+def _axpy(out, x, alpha, y):
+    """out <- x + alpha * y, element by element (1-D or 2-D arrays of one shape)."""
+    fo, fx, fy = out.reshape(-1), x.reshape(-1), y.reshape(-1)
+    for q in range(fo.shape[0]):
+        fo[q] = fx[q] + alpha * fy[q]
+
+
+@njit(cache=True)
+def _divide(x, d):
+    """x <- x / d in place (a division, as torch's (k1 + 2 k2 + 2 k3 + k4) / 6)."""
+    fx = x.reshape(-1)
+    for q in range(fx.shape[0]):
+        fx[q] = fx[q] / d
+
+
+@njit(cache=True)
+def chart_step(lay, net, c, w, dc, dw, t, hh, at_centre, rk4, ws, sw):
+    """One solver step w <- w + h inc(c, w, t) with its differential (``flow.euler_increment``
+    / ``flow.rk4_increment``).  sw = (inc, dinc, wt, dwt, acc, dacc)."""
+    inc, dinc, wt, dwt, acc, dacc = sw
+    # one chart_field call site for both solvers (it is large once inlined)
+    for stage in range(4 if rk4 else 1):
+        if stage == 0:
+            wt[:] = w
+            dwt[:, :] = dw
+            ts = t
+        else:  # RK4: k2, k3 at t + h/2, k4 at t + h
+            a = hh if stage == 3 else 0.5 * hh
+            ts = t + hh if stage == 3 else t + 0.5 * hh
+            _axpy(wt, w, a, inc)
+            _axpy(dwt, dw, a, dinc)
+        chart_field(lay, net, c, wt, ts, dc, dwt, at_centre and stage == 0, inc, dinc, ws)
+        if stage == 0:
+            acc[:] = inc
+            dacc[:, :] = dinc
+        else:  # acc = k1 + 2 k2 + 2 k3 + k4
+            wgt = 1.0 if stage == 3 else 2.0
+            _axpy(acc, acc, wgt, inc)
+            _axpy(dacc, dacc, wgt, dinc)
+    if rk4:
+        _divide(acc, 6.0)
+        _divide(dacc, 6.0)
+    _axpy(w, w, hh, acc)
+    _axpy(dw, dw, hh, dacc)
+
+
+@njit(cache=True)
+def integrate(lay, net, charts, x, dx, y, dy, ws, sw):
+    """psi(x) into y and its differential along dx (k, n) into dy (``flow.integrate``, forward).
+    sw: solver work arrays (c, w, dc, dw, then chart_step's)."""
+    ftype, fstart, fsize = lay
+    n_charts, steps, rk4 = charts
+    c, w, dc, dw, step_work = sw
+    total = n_charts * steps
+    hh = 1.0 / total
+    c[:] = x
+    dc[:, :] = dx
+    for i in range(n_charts):
+        w[:] = 0.0
+        dw[:, :] = 0.0
+        for j in range(steps):
+            chart_step(lay, net, c, w, dc, dw, (i * steps + j) / total, hh, j == 0, rk4, ws,
+                       step_work)
+        expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, y, dy, ws[2])
+        c[:] = y
+        dc[:, :] = dy
+
+
+# --- the pullback (pullback.pullback_solve) -----------------------------------------------------
+@njit(cache=True)
+def solve_small(m, b):
+    """b <- m^-1 b by Gaussian elimination with partial pivoting (m is overwritten).
+    Returns False when a pivot is exactly zero (torch.linalg.solve raises there)."""
+    d = b.shape[0]
+    for col in range(d):
+        piv = col
+        best = abs(m[col, col])
+        for r in range(col + 1, d):
+            if abs(m[r, col]) > best:
+                best = abs(m[r, col])
+                piv = r
+        if best == 0.0 or not math.isfinite(best):
+            return False
+        if piv != col:
+            for q in range(d):
+                tmp = m[col, q]
+                m[col, q] = m[piv, q]
+                m[piv, q] = tmp
+            tmp = b[col]
+            b[col] = b[piv]
+            b[piv] = tmp
+        for r in range(col + 1, d):
+            f = m[r, col] / m[col, col]
+            for q in range(col + 1, d):
+                m[r, q] -= f * m[col, q]
+            b[r] -= f * b[col]
+    for col in range(d - 1, -1, -1):
+        acc = b[col]
+        for q in range(col + 1, d):
+            acc -= m[col, q] * b[q]
+        b[col] = acc / m[col, col]
+    return True
+
+
+@njit(cache=True)
+def pullback_solve(ex, jex, fy, gn, mat, beta, u):
+    """u <- D psi*(gn): M = fy jex^T, alpha = M^-1 (fy gn), u = ex^T alpha.  False where M is
+    singular."""
+    d, n = ex.shape
+    for b in range(d):
+        acc = 0.0
+        for i in range(n):
+            acc += fy[b, i] * gn[i]
+        beta[b] = acc
+        for a in range(d):
+            acc = 0.0
+            for i in range(n):
+                acc += fy[b, i] * jex[a, i]
+            mat[b, a] = acc
+    if not solve_small(mat, beta):
+        return False
+    for i in range(n):
+        acc = 0.0
+        for a in range(d):
+            acc += ex[a, i] * beta[a]
+        u[i] = acc
+    return True
+
+
+# --- the whole velocity (RSDS / EuclideanFlow .velocity) -----------------------------------------
+@njit(cache=True)
+def magnitude(x, mag):
+    """k(x) tanh(d(x, x*) / goal_radius): the RBF magnitude (``field.RBFMagnitude``) times the
+    goal factor (``field.goal_factor``)."""
+    (mt, ms, mz), product, centers, sigma, rbf_w, speed, kappa_max, goal_radius, attractor = mag
+    k = speed
+    if centers.shape[0] > 0:
+        acc = 0.0
+        for j in range(centers.shape[0]):
+            dj = dist(mt, ms, mz, product, x, centers[j]) / sigma[j]
+            acc += math.exp(-dj * dj) * rbf_w[j]
+        k = speed * math.exp(kappa_max * math.tanh(acc / kappa_max))
+    return k * math.tanh(dist(mt, ms, mz, product, x, attractor) / goal_radius)
+
+
+@njit(cache=True)
+def direction(x, psi, wk, y, u):
+    """u <- the pulled-back unit direction D psi*(g_n(psi(x))), not yet normalised, and y <-
+    psi(x) (``_DiffeoField.latent_direction``).  False where the pullback is singular."""
+    (ftype, fstart, fsize), fdim, has_flow, net, charts, y_star = psi
+    ws, sw, ex, fy, jex, lg, mat, beta = wk
+    if not has_flow:  # psi = identity: the canonical field itself
+        y[:] = x
+        unit_log(ftype, fstart, fsize, x, y_star, u)
+        return True
+    tangent_basis(ftype, fstart, fsize, fdim, x, ex)
+    integrate(psi[0], net, charts, x, ex, y, jex, ws, sw)
+    unit_log(ftype, fstart, fsize, y, y_star, lg)
+    tangent_basis(ftype, fstart, fsize, fdim, y, fy)
+    return pullback_solve(ex, jex, fy, lg, mat, beta, u)
+
+
+@njit(cache=True)
+def _workspace(n, d, width, n_factors):
+    """Every work array of one batch call: (chart_field's, integrate's, ex, fy, jex, lg, mat,
+    beta), then u and v."""
+    mlp = (np.empty(width), np.empty(width), np.empty((d, width)), np.empty((d, width)),
+           np.empty(width))
+    ws = (np.empty(n), np.empty((d, n)), np.empty((n_factors, 4)), mlp)
+    step = (np.empty(n), np.empty((d, n)), np.empty(n), np.empty((d, n)), np.empty(n),
+            np.empty((d, n)))
+    sw = (np.empty(n), np.empty(n), np.empty((d, n)), np.empty((d, n)), step)
+    wk = (ws, sw, np.empty((d, n)), np.empty((d, n)), np.empty((d, n)), np.empty(n),
+          np.empty((d, d)), np.empty(d))
+    return wk, np.empty(n), np.empty(n)
+
+
+@njit(cache=True, nogil=True)
+def velocity_batch(xs, out, ys, psi, mag, output):
+    """Velocities of a batch xs (N, n) into out (N, n) and psi(xs) into ys (N, n).  Returns
+    the index of the first state whose pullback matrix was singular (its row of out is NaN),
+    or -1.  psi, mag, output: the model's tuples (module docstring)."""
+    fdim, net = psi[1], psi[3]
+    (ot, os_, oz), project = output
+    n = xs.shape[1]
+    wk, u, v = _workspace(n, fdim.sum(), net[1].shape[0], fdim.shape[0])
+    bad = -1
+    for s in range(xs.shape[0]):
+        x = xs[s]
+        if not direction(x, psi, wk, ys[s], u):
+            if bad < 0:
+                bad = s
+            out[s, :] = np.nan
+            continue
+        un = safe_norm(u)
+        if un <= 0:
+            un = 1.0
+        scale = magnitude(x, mag)
+        for i in range(n):
+            v[i] = scale * (u[i] / un)
+        if project:
+            proju_inplace(ot, os_, oz, x, v)
+        out[s, :] = v
+    return bad
+
+
+# --- the serving boundary: states from the wire --------------------------------------------------
+@njit(cache=True, nogil=True)
+def normalise_batch(xs, ftype, fstart, fsize, atol, out):
+    """out <- xs (N, n) with every sphere factor scaled to unit norm.  Returns the first row
+    that is not finite or has a sphere factor further than ``atol`` from unit norm, or -1.
+    (The skill server's check of a request, in one call instead of a dozen numpy ones.)"""
+    nstate, n = xs.shape
+    for s in range(nstate):
+        for i in range(n):
+            v = xs[s, i]
+            if not math.isfinite(v):
+                return s
+            out[s, i] = v
+        for f in range(ftype.shape[0]):
+            if ftype[f] != SPHERE:
+                continue
+            a = fstart[f]
+            acc = 0.0
+            for i in range(a, a + fsize[f]):
+                acc += out[s, i] * out[s, i]
+            nrm = math.sqrt(acc)
+            if abs(nrm - 1.0) > atol:
+                return s
+            for i in range(a, a + fsize[f]):
+                out[s, i] = out[s, i] / nrm
+    return -1

@@ -1,0 +1,300 @@
+"""Numba kernels of the manifold verbs and their differentials, on one state.
+
+Each mirrors a torch function of ``models/manifolds`` (named in its docstring): the same
+formulas, series/closed-form branches and thresholds, so the results agree to float64 rounding.
+A manifold is a *layout*: per factor its type (``EUCLID`` or ``SPHERE``), first ambient
+coordinate and number of coordinates (``ftype, fstart, fsize``), and for ``tangent_basis``
+the intrinsic dimensions ``fdim``.  A frame is a (k, n) array of k directional derivatives;
+products carry the full frame through every factor, as ``Product._map_jvp`` does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+EUCLID = 0
+SPHERE = 1
+
+TINY = np.finfo(np.float64).tiny
+SQRT_TINY = math.sqrt(TINY)
+SERIES_BELOW = 1e-2  # _series._SERIES_BELOW[float64]
+LOG_SERIES_BELOW = 1e-4  # sphere._LOG_SERIES_BELOW[float64]
+
+
+# --- scalar series (models/manifolds/_series.py) -------------------------------------------------
+@njit(cache=True)
+def cos_sinc_q2(s):
+    """cos(r), sin(r)/r, (r cos r - sin r)/r^3 at s = r^2 (``_series.cos_sinc_q2``)."""
+    if s < SERIES_BELOW:
+        cos = ((((-1.0 / 3628800 * s + 1.0 / 40320) * s - 1.0 / 720) * s + 1.0 / 24) * s
+               - 0.5) * s + 1.0
+        sinc = ((((-1.0 / 39916800 * s + 1.0 / 362880) * s - 1.0 / 5040) * s + 1.0 / 120) * s
+                - 1.0 / 6) * s + 1.0
+        q2 = ((((1.0 / 518918400 * s - 1.0 / 3991680) * s + 1.0 / 45360) * s - 1.0 / 840) * s
+              + 1.0 / 30) * s - 1.0 / 3
+        return cos, sinc, q2
+    r = math.sqrt(s)
+    cos = math.cos(r)
+    sinc = math.sin(r) / r
+    return cos, sinc, (cos - sinc) / s
+
+
+@njit(cache=True)
+def dq2_ds(s, sinc, q2):
+    """d q2 / d(r^2) (``_series.dq2_ds``)."""
+    if s < SERIES_BELOW:
+        return (((5.0 / 518918400 * s - 4.0 / 3991680) * s + 3.0 / 45360) * s
+                - 2.0 / 840) * s + 1.0 / 30
+    return -(sinc + 3.0 * q2) / (2.0 * s)
+
+
+# --- manifold verbs on one state --------------------------------------------------------------
+@njit(cache=True)
+def householder(x, a, m):
+    """(sign, |v|^2) of v = x_f + sign(x_last) e_last for the sphere factor x_f = x[a:a+m]: the
+    reflection H = I - 2 v v^T / |v|^2 maps e_last to -sign x_f, so its first m-1 rows span
+    the tangent space (``Sphere.tangent_basis``)."""
+    sign = 1.0 if x[a + m - 1] >= 0 else -1.0
+    vv = 0.0
+    for i in range(m):
+        vi = x[a + i] + (sign if i == m - 1 else 0.0)
+        vv += vi * vi
+    return sign, vv
+
+
+@njit(cache=True)
+def householder_row(x, a, m, r, sign, vv, scale, out):
+    """out[a:a+m] <- scale * row r (< m - 1) of the reflection of ``householder``."""
+    vr = x[a + r]
+    for i in range(m):
+        vi = x[a + i] + (sign if i == m - 1 else 0.0)
+        out[a + i] = scale * ((1.0 if i == r else 0.0) - 2.0 * vr * vi / vv)
+
+
+@njit(cache=True)
+def tangent_basis(ftype, fstart, fsize, fdim, x, out):
+    """Orthonormal rows spanning T_x into out (d, n) (``tangent_basis`` of each manifold)."""
+    out[:, :] = 0.0
+    row = 0
+    for f in range(ftype.shape[0]):
+        a = fstart[f]
+        m = fsize[f]
+        if ftype[f] == EUCLID:
+            for i in range(m):
+                out[row + i, a + i] = 1.0
+        else:
+            sign, vv = householder(x, a, m)
+            for r in range(m - 1):
+                householder_row(x, a, m, r, sign, vv, 1.0, out[row + r])
+        row += fdim[f]
+
+
+@njit(cache=True)
+def logmap(ftype, fstart, fsize, x, y, out):
+    """Log_x(y) (``Sphere.logmap`` / ``Euclidean.logmap`` per factor)."""
+    for f in range(ftype.shape[0]):
+        a = fstart[f]
+        m = fsize[f]
+        if ftype[f] == EUCLID:
+            for i in range(a, a + m):
+                out[i] = y[i] - x[i]
+            continue
+        c = 0.0
+        for i in range(a, a + m):
+            c += x[i] * y[i]
+        s2 = 0.0
+        for i in range(a, a + m):
+            ui = y[i] - c * x[i]
+            out[i] = ui
+            s2 += ui * ui
+        if c < 0 and s2 < SQRT_TINY:  # cut locus: pi times the first tangent basis row
+            sign, vv = householder(x, a, m)
+            householder_row(x, a, m, 0, sign, vv, math.pi, out)
+            continue
+        if s2 < LOG_SERIES_BELOW and c > 0:
+            ratio = 1 + s2 * (1 / 6 + s2 * (3 / 40 + s2 * (5 / 112 + s2 * 35 / 1152)))
+        else:
+            s = math.sqrt(max(s2, TINY))
+            ratio = math.atan2(s, c) / s
+        for i in range(a, a + m):
+            out[i] = ratio * out[i]
+
+
+@njit(cache=True)
+def unit_log(ftype, fstart, fsize, x, y, out):
+    """out <- Log_x(y) / |Log_x(y)| (0 where x = y), and returns |Log_x(y)|
+    (``field.canonical_field``)."""
+    logmap(ftype, fstart, fsize, x, y, out)
+    r = safe_norm(out)
+    nrm = r if r > 0 else 1.0
+    for i in range(out.shape[0]):
+        out[i] = out[i] / nrm
+    return r
+
+
+@njit(cache=True)
+def safe_norm(v):
+    n2 = 0.0
+    for i in range(v.shape[0]):
+        n2 += v[i] * v[i]
+    return math.sqrt(n2) if n2 > TINY else 0.0
+
+
+@njit(cache=True)
+def dist(ftype, fstart, fsize, product, x, y):
+    """Geodesic distance (``Euclidean/Sphere/Product.dist``)."""
+    acc = 0.0
+    single = 0.0
+    for f in range(ftype.shape[0]):
+        a = fstart[f]
+        m = fsize[f]
+        if ftype[f] == EUCLID:
+            n2 = 0.0
+            for i in range(a, a + m):
+                di = y[i] - x[i]
+                n2 += di * di
+            d = math.sqrt(n2) if n2 > TINY else 0.0
+        else:
+            c = 0.0
+            for i in range(a, a + m):
+                c += x[i] * y[i]
+            s2 = 0.0
+            for i in range(a, a + m):
+                ui = y[i] - c * x[i]
+                s2 += ui * ui
+            d = math.atan2(math.sqrt(max(s2, TINY)), c)
+        acc += d * d
+        single = d
+    if not product:
+        return single
+    return math.sqrt(acc) if acc > TINY else 0.0
+
+
+@njit(cache=True)
+def proju_inplace(ftype, fstart, fsize, x, v):
+    """v <- proju_x(v) (``Sphere.proju``; identity on Euclidean factors)."""
+    for f in range(ftype.shape[0]):
+        if ftype[f] == EUCLID:
+            continue
+        a = fstart[f]
+        m = fsize[f]
+        xv = 0.0
+        for i in range(a, a + m):
+            xv += x[i] * v[i]
+        for i in range(a, a + m):
+            v[i] = v[i] - xv * x[i]
+
+
+# --- differentials (manifolds: expmap_jvp / chart_map_jvp, proju_jvp, chart_velocity_jvp) ------
+@njit(cache=True)
+def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
+    """z = Exp_c(w) and dz along the frames dc, dw; cache[f] = (s, cos, sinc, q2)."""
+    kd = dc.shape[0]
+    for f in range(ftype.shape[0]):
+        a = fstart[f]
+        b = a + fsize[f]
+        if ftype[f] == EUCLID:
+            for i in range(a, b):
+                z[i] = c[i] + w[i]
+            for k in range(kd):
+                for i in range(a, b):
+                    dz[k, i] = dc[k, i] + dw[k, i]
+            continue
+        s = 0.0
+        for i in range(a, b):
+            s += w[i] * w[i]
+        cos, sinc, q2 = cos_sinc_q2(s)
+        cache[f, 0] = s
+        cache[f, 1] = cos
+        cache[f, 2] = sinc
+        cache[f, 3] = q2
+        for i in range(a, b):
+            z[i] = cos * c[i] + sinc * w[i]
+        for k in range(kd):
+            ds = 0.0
+            for i in range(a, b):
+                ds += dw[k, i] * w[i]
+            ds = 2.0 * ds
+            for i in range(a, b):
+                radial = -0.5 * sinc * c[i] + 0.5 * q2 * w[i]
+                dz[k, i] = cos * dc[k, i] + (sinc * dw[k, i] + ds * radial)
+
+
+@njit(cache=True)
+def proju_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
+    """(v, dv) <- (proju_x(v), its derivative along the frames dx, dv) (``Sphere.proju_jvp``)."""
+    kd = dx.shape[0]
+    for f in range(ftype.shape[0]):
+        if ftype[f] == EUCLID:
+            continue
+        a = fstart[f]
+        b = a + fsize[f]
+        xv = 0.0
+        for i in range(a, b):
+            xv += x[i] * v[i]
+        for k in range(kd):
+            dxv = 0.0
+            for i in range(a, b):
+                dxv += dx[k, i] * v[i]
+            dvx = 0.0
+            for i in range(a, b):
+                dvx += dv[k, i] * x[i]
+            dxv = dxv + dvx
+            for i in range(a, b):
+                dv[k, i] = (-dxv * x[i] + dv[k, i]) - xv * dx[k, i]
+        for i in range(a, b):
+            v[i] = v[i] - xv * x[i]
+
+
+@njit(cache=True)
+def chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, xi, dc, dw, dxi, cache):
+    """(xi, dxi) <- F = D Log_c(Exp_c(w))[xi] and its derivative (``Sphere.chart_velocity_jvp``;
+    the identity on Euclidean factors).  ``cache`` from ``expmap_jvp`` at (c, w)."""
+    kd = dc.shape[0]
+    for f in range(ftype.shape[0]):
+        if ftype[f] == EUCLID:
+            continue
+        a = fstart[f]
+        b = a + fsize[f]
+        s = cache[f, 0]
+        cos = cache[f, 1]
+        sinc = cache[f, 2]
+        q2 = cache[f, 3]
+        p = 1.0 / sinc
+        m = s * sinc
+        q = -q2 / sinc
+        xw = 0.0
+        xc = 0.0
+        for i in range(a, b):
+            xw += xi[i] * w[i]
+            xc += xi[i] * c[i]
+        aa = cos * xw - m * xc
+        dq2 = dq2_ds(s, sinc, q2)
+        dcos = -0.5 * sinc
+        dsinc = 0.5 * q2
+        dp = -dsinc / sinc ** 2
+        dm = sinc + s * dsinc
+        dq = -dq2 / sinc + q2 * dsinc / sinc ** 2
+        for k in range(kd):
+            ds = 0.0
+            dxw1 = 0.0
+            dxw2 = 0.0
+            dxc1 = 0.0
+            dxc2 = 0.0
+            for i in range(a, b):
+                ds += dw[k, i] * w[i]
+                dxw1 += dxi[k, i] * w[i]
+                dxw2 += dw[k, i] * xi[i]
+                dxc1 += dxi[k, i] * c[i]
+                dxc2 += dc[k, i] * xi[i]
+            ds = 2.0 * ds
+            da = ds * (dcos * xw - dm * xc) + cos * (dxw1 + dxw2) - m * (dxc1 + dxc2)
+            for i in range(a, b):
+                qwc = q * w[i] + c[i]
+                d = da * qwc + ds * (dp * xi[i] + aa * dq * w[i])
+                dxi[k, i] = d + p * dxi[k, i] + (aa * q) * dw[k, i] + aa * dc[k, i]
+        for i in range(a, b):
+            xi[i] = p * xi[i] + aa * (q * w[i] + c[i])

@@ -1,0 +1,70 @@
+"""The goal shift: the skill's frame, in which its attractor x* = (p*, q*) is the goal g.
+
+With r = q* ⊗ qg^* a measured tool pose x = (p, q) is asked of the skill as
+
+    p' = p - pg + p*                 q' = s r ⊗ q   (s = ±1 puts q' on q*'s hemisphere)
+
+and the skill's answer (v', qdot') at x' is brought back as
+
+    v = v'                           qdot = r^* ⊗ (s qdot')
+    twist = (v, 2 vec(qdot ⊗ q^*))
+
+Left multiplication by r is an isometry of S^3 that carries qg to q*, so the skill's
+stability carries over to the goal. Both objects are immutable: a goal shift makes a new
+`GoalFrame`, and a query in flight keeps the `SkillQuery` it was asked with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from . import quaternion as quat
+
+__all__ = ["GoalFrame", "SkillQuery"]
+
+
+class SkillQuery(NamedTuple):
+    """One state asked of the skill, with what its answer needs to come back to the world."""
+
+    state: np.ndarray  # (7,) x' in the skill's frame, what the velocity source is asked
+    r_conj: np.ndarray  # (4,) r^* of the frame it was asked in
+    sign: float  # s, the hemisphere flip applied to q'
+    orientation: np.ndarray  # (4,) q, the measured orientation it was asked at
+
+    def twist(self, answer: np.ndarray) -> np.ndarray:
+        """The world-frame twist (6,) of the skill's velocity `answer` (7,) at `state`.
+
+        Converted at the state and with the frame it was asked with, since a goal shift
+        may come between a query and its answer.
+        """
+        qdot = quat.multiply(self.r_conj, self.sign * answer[3:])
+        omega = quat.angular_velocity_from_qdot(self.orientation, qdot)
+        return np.concatenate((answer[:3], omega))
+
+
+@dataclass(frozen=True)
+class GoalFrame:
+    """The transform between the world, toward `goal` (7,), and the skill's frame, toward
+    its `attractor` (7,); both validated poses with unit quaternions."""
+
+    attractor: np.ndarray
+    goal: np.ndarray
+    _r: np.ndarray = field(init=False, repr=False)
+    _r_conj: np.ndarray = field(init=False, repr=False)
+    _offset: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        r = quat.multiply(self.attractor[3:], quat.conjugate(self.goal[3:]))
+        object.__setattr__(self, "_r", r)
+        object.__setattr__(self, "_r_conj", quat.conjugate(r))
+        object.__setattr__(self, "_offset", self.attractor[:3] - self.goal[:3])
+
+    def query(self, position: np.ndarray, orientation: np.ndarray) -> SkillQuery:
+        """The measured tool pose (p (3,), q (4,)) as a state of the skill's frame."""
+        qs = quat.multiply(self._r, orientation)
+        sign = -1.0 if qs @ self.attractor[3:] < 0.0 else 1.0
+        return SkillQuery(np.concatenate((position + self._offset, sign * qs)), self._r_conj,
+                          sign, orientation.copy())

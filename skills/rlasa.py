@@ -1,0 +1,241 @@
+"""R-LASA: the LASA shapes on unit quaternions (S^3) and on 2x2 SPD matrices (issue 14).
+
+The data (CC0, vendored unchanged in ``skills/data/r-lasa/``, attribution and citations in its
+README) are Saveriano, Abu-Dakka and Kyrki's (SDS-RM, RAS 2023): 30 shapes x 4
+demonstrations x 1000 samples, dt = 0.003 s, every demonstration ending at the goal
+(the identity rotation; 100 I).  A shape becomes demonstrations on a manifold:
+
+- ``"uq"``, S^3 (``Sphere(3)``): the file's (w, x, y, z) quaternions reordered to the
+  project's (x, y, z, w) and made sign-continuous, anchored at the goal: the last sample on
+  the goal's hemisphere, each earlier one on the side of its successor (q and -q are the
+  same rotation; a sign flip in the middle would be a jump of the demonstration on S^3);
+- ``"spd"``, SPD(2) (``models.manifolds.SPD(2)``, affine-invariant metric): each 2x2
+  matrix flattened row-major, the manifold's ambient coordinates.
+
+Velocities come from Log maps between consecutive (kept) samples on the manifold,
+``v_t = Log_{x_t}(x_{t+1}) / (t_{t+1} - t_t)``, tangent at x_t, and 0 at the last sample (the
+goal), exactly as for LASA on S^2 (``skills/lasa.py``).  Not the files' ``tsVel``: that is
+the motion in the one tangent space at the goal (its ``tsPos`` are Log_goal of the samples),
+so it is neither tangent at the samples nor the time derivative of the samples on the
+manifold away from the goal; the models regress velocities in T_{x_t}.
+
+Files are read with ``scipy.io.loadmat``, a parser of the MATLAB format that never executes
+code.  A missing, truncated or unreadable file, arrays of another shape, NaN, non-unit
+quaternions or non-symmetric / indefinite matrices raise ValueError naming the file and the
+demonstration.
+
+>>> skill = load_rlasa("GShape", "spd")          # doctest: +SKIP
+>>> len(skill.train_demos), skill.test_demo[0].shape
+(3, (101, 4))
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .lasa import PAPER_SHAPES, subsample_indices
+
+DATA_DIR = Path(__file__).resolve().parent / "data" / "r-lasa"
+MANIFOLDS = ("uq", "spd")
+DEFAULT_SUBSAMPLE = 10  # every 10th of 1000 samples, as for LASA on S^2
+DEFAULT_HELD_OUT = 3  # the last of the 4 demonstrations is the test demonstration
+GOAL_ATOL = 1e-6  # largest distance of a demonstration's end from the common goal
+
+# manifold -> (folder, file suffix, struct variable, field with the points)
+_LAYOUT = {"uq": ("uq", "_UQ.mat", "demoUQ", "quat"), "spd": ("spd", "_SPD.mat", "demoSPD", "spd")}
+_NAME = re.compile(r"^[A-Za-z0-9_]+$")
+
+Demo = tuple[torch.Tensor, torch.Tensor]  # positions (T, n) on the manifold, velocities (T, n)
+
+__all__ = ["load_rlasa", "available_shapes", "rlasa_path", "RLasaSkill", "PAPER_SHAPES",
+           "MANIFOLDS", "DATA_DIR"]
+
+
+def _manifold(manifold: str):
+    from models.manifolds import SPD, Sphere  # light: manifolds only, no training code
+
+    return Sphere(3) if manifold == "uq" else SPD(2)
+
+
+def _check_manifold(manifold) -> None:
+    if manifold not in MANIFOLDS:
+        raise ValueError(f"R-LASA manifold must be one of {MANIFOLDS}, got {manifold!r}")
+
+
+def available_shapes(manifold: str = "uq", root: Path | str | None = None) -> tuple[str, ...]:
+    """The shape names with a file for ``manifold`` under ``root`` (default: the vendored
+    data), sorted."""
+    _check_manifold(manifold)
+    folder, suffix, _, _ = _LAYOUT[manifold]
+    base = Path(DATA_DIR if root is None else root) / folder
+    return tuple(sorted(p.name[: -len(suffix)] for p in base.glob(f"*{suffix}")))
+
+
+def rlasa_path(shape: str, manifold: str = "uq", root: Path | str | None = None) -> Path:
+    """The file of one shape on one manifold (it need not exist)."""
+    _check_manifold(manifold)
+    if not isinstance(shape, str) or not _NAME.match(shape):
+        raise ValueError(f"an R-LASA shape name is letters, digits and '_', got {shape!r}")
+    folder, suffix, _, _ = _LAYOUT[manifold]
+    return Path(DATA_DIR if root is None else root) / folder / f"{shape}{suffix}"
+
+
+def _read_structs(path: Path, manifold: str) -> list:
+    """The demonstration structs of a file; ValueError naming the file otherwise."""
+    import scipy.io
+
+    if not path.is_file():
+        shapes = available_shapes(manifold, path.parent.parent)
+        raise ValueError(f"R-LASA file {path} not found; shapes there: "
+                         f"{', '.join(shapes) if shapes else 'none'}")
+    _, _, var, _ = _LAYOUT[manifold]
+    try:
+        data = scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
+    except Exception as exc:  # noqa: BLE001 -- scipy raises many types on a corrupt file
+        raise ValueError(f"R-LASA file {path} is unreadable ({type(exc).__name__}: {exc})"
+                         ) from None
+    if var not in data:
+        raise ValueError(f"R-LASA file {path} has no variable {var!r}")
+    structs = np.atleast_1d(data[var])
+    if structs.dtype != object or len(structs) < 2:
+        raise ValueError(f"R-LASA file {path}: {var!r} must be a struct array of at least 2 "
+                         f"demonstrations, got {structs.dtype} of shape {structs.shape}")
+    return list(structs)
+
+
+def _raw_demo(path: Path, i: int, demo, manifold: str) -> tuple[np.ndarray, float]:
+    """(points (T, n) in the project's coordinates, dt) of one demonstration, checked."""
+    from models.manifolds import ON_MANIFOLD_ATOL
+
+    where = f"R-LASA file {path}, demonstration {i}"
+    _, _, _, key = _LAYOUT[manifold]
+    try:
+        raw = np.asarray(getattr(demo, key), dtype=np.float64)
+        dt = float(np.asarray(demo.dt, dtype=np.float64))
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: needs numeric fields {key!r} and 'dt' ({exc})") from None
+    want = (4,) if manifold == "uq" else (2, 2)
+    if raw.ndim != len(want) + 1 or raw.shape[:-1] != want or raw.shape[-1] < 2:
+        raise ValueError(f"{where}: {key!r} must have shape {(*want, 'T')} with T >= 2, got "
+                         f"{raw.shape}")
+    if not np.isfinite(raw).all():
+        raise ValueError(f"{where}: {key!r} has non-finite values (NaN or inf)")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"{where}: dt must be a positive number, got {dt!r}")
+    if manifold == "uq":
+        points = raw[[1, 2, 3, 0]].T  # (w, x, y, z) -> (x, y, z, w)
+        err = np.abs(np.linalg.norm(points, axis=1) - 1.0)
+        if err.max() > ON_MANIFOLD_ATOL:
+            raise ValueError(f"{where}: sample {int(err.argmax())} is not a unit quaternion "
+                             f"(| |q| - 1 | = {err.max():.3g} > {ON_MANIFOLD_ATOL:g})")
+        return points / np.linalg.norm(points, axis=1, keepdims=True), dt
+    points = raw.transpose(2, 0, 1).reshape(-1, 4)  # (2, 2, T) -> (T, 4), row-major
+    reason = _manifold("spd").check_point(torch.from_numpy(points), atol=ON_MANIFOLD_ATOL)
+    if reason is not None:
+        raise ValueError(f"{where}: {reason.replace('matrix', 'sample', 1)}")
+    return points, dt
+
+
+def sign_continuous(q: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """q (T, 4) with signs flipped so that the last sample lies on ``goal``'s hemisphere and
+    each earlier one on its successor's: the path on S^3 has no antipodal jumps."""
+    q = q.copy()
+    if q[-1] @ goal < 0:
+        q[-1] = -q[-1]
+    for t in range(len(q) - 2, -1, -1):
+        if q[t] @ q[t + 1] < 0:
+            q[t] = -q[t]
+    return q
+
+
+def log_velocities(m, positions: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+    """v_t = Log_{x_t}(x_{t+1}) / (t_{t+1} - t_t) for t < T - 1, and v_{T-1} = 0 (the goal)."""
+    v = torch.zeros_like(positions)
+    dt = (times[1:] - times[:-1]).unsqueeze(-1)
+    v[:-1] = m.logmap(positions[:-1], positions[1:]) / dt
+    return v
+
+
+@dataclass
+class RLasaSkill:
+    """One R-LASA shape on S^3 or SPD(2), ready for ``models.train`` (like ``LasaSkill``).
+
+    ``train_demos`` and ``test_demo`` are (positions (T, n), velocities (T, n)) pairs:
+    positions on ``manifold`` in its ambient coordinates (n = 4 both ways: (x, y, z, w);
+    the row-major 2x2 matrix), velocities tangent at them in manifold units per second;
+    ``times`` (T,) in s per demonstration (train ones first, the test one last); ``goal``
+    (n,) is the common end of every demonstration; ``radius`` the largest geodesic distance
+    of a sample from the goal."""
+
+    name: str
+    manifold_name: str
+    manifold: object
+    goal: torch.Tensor
+    train_demos: list[Demo]
+    test_demo: Demo
+    times: list[torch.Tensor]
+    radius: float
+    subsample: int
+    held_out: int
+
+    @property
+    def demos(self) -> list[Demo]:
+        """All demonstrations, the training ones first and the held-out one last."""
+        return [*self.train_demos, self.test_demo]
+
+
+def _goal(manifold: str, path: Path, raws: list[np.ndarray]) -> np.ndarray:
+    """The common end of the demonstrations (the first one's; every other within GOAL_ATOL)."""
+    m = _manifold(manifold)
+    goal = raws[0][-1]
+    if manifold == "uq" and goal[3] < 0:
+        goal = -goal
+    for i, p in enumerate(raws):
+        end = -p[-1] if manifold == "uq" and p[-1] @ goal < 0 else p[-1]  # q ~ -q
+        d = m.dist(torch.from_numpy(end), torch.from_numpy(goal)).item()
+        if d > GOAL_ATOL:
+            raise ValueError(f"R-LASA file {path}, demonstration {i}: ends {d:.3g} from the "
+                             f"first demonstration's end (> {GOAL_ATOL:g}); no common goal")
+    return goal
+
+
+def load_rlasa(shape: str, manifold: str = "uq", *, subsample: int = DEFAULT_SUBSAMPLE,
+               held_out: int = DEFAULT_HELD_OUT, dtype: torch.dtype = torch.float64,
+               root: Path | str | None = None) -> RLasaSkill:
+    """One R-LASA shape on ``manifold`` ("uq": S^3, "spd": SPD(2)); see the module docstring.
+
+    subsample: keep every k-th of the samples per demonstration (and the last).
+    held_out:  index of the demonstration kept out of training, for the test metrics.
+    root:      folder with ``uq/`` and ``spd/`` (default: the vendored data).
+    """
+    _check_manifold(manifold)
+    if isinstance(subsample, bool) or not isinstance(subsample, int) or subsample < 1:
+        raise ValueError(f"subsample must be a positive integer, got {subsample!r}")
+    path = rlasa_path(shape, manifold, root)
+    structs = _read_structs(path, manifold)
+    if isinstance(held_out, bool) or not isinstance(held_out, int) \
+            or not 0 <= held_out < len(structs):
+        raise ValueError(f"held_out must be an index in [0, {len(structs) - 1}], got {held_out!r}")
+    raws, dts = zip(*(_raw_demo(path, i, d, manifold) for i, d in enumerate(structs)),
+                    strict=True)
+    goal = _goal(manifold, path, list(raws))
+    m = _manifold(manifold)
+    goal_t = torch.as_tensor(goal, dtype=dtype)
+    order = [i for i in range(len(raws)) if i != held_out] + [held_out]
+    demos, times = [], []
+    for i in order:
+        points = sign_continuous(raws[i], goal) if manifold == "uq" else raws[i]
+        idx = subsample_indices(len(points), subsample)
+        x = torch.as_tensor(points[idx], dtype=dtype)
+        t = torch.as_tensor(idx * dts[i], dtype=dtype)
+        demos.append((x, log_velocities(m, x, t)))
+        times.append(t)
+    radius = max(m.dist(x, goal_t.expand_as(x)).max().item() for x, _ in demos)
+    return RLasaSkill(name=shape, manifold_name=manifold, manifold=m, goal=goal_t,
+                      train_demos=demos[:-1], test_demo=demos[-1], times=times, radius=radius,
+                      subsample=subsample, held_out=held_out)
