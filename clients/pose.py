@@ -59,11 +59,6 @@ class Pose:
         """(7,) = (px, py, pz, qx, qy, qz, qw)."""
         return np.array([*self.position, *self.orientation])
 
-    def translated(self, dx, dy=0.0, dz=0.0) -> "Pose":
-        """The same orientation, the position moved by (dx, dy, dz) m."""
-        p = np.asarray(self.position) + np.asarray([dx, dy, dz], dtype=float)
-        return Pose(tuple(p), self.orientation)
-
 
 def as_pose(goal) -> Pose:
     """A Pose as it is, or one from 7 values (px, py, pz, qx, qy, qz, qw)."""

@@ -11,9 +11,7 @@ import numpy as np
 from clients.errors import RequestTimeout
 from clients.pose import Pose, as_pose
 from clients.transport import Transport
-from protocol import decode, decode_array
-
-TERMINAL = ("succeeded", "aborted", "canceled")
+from protocol import EXECUTION_TERMINAL, ExecutionStatus, decode, decode_array
 
 
 @dataclass(frozen=True)
@@ -57,7 +55,7 @@ class Result:
 
     @property
     def succeeded(self) -> bool:
-        return self.status == "succeeded"
+        return self.status == ExecutionStatus.SUCCEEDED.value
 
     @classmethod
     def from_msg(cls, msg: dict) -> "Result":
@@ -99,7 +97,7 @@ class Execution:
         with self._cond:
             self._feedback = fb
             self.history.append(fb)
-            if fb.status in TERMINAL:
+            if fb.status in EXECUTION_TERMINAL:
                 self._final = msg
             self._cond.notify_all()
 
@@ -133,7 +131,7 @@ class Execution:
                 final = self._final
             if final is None:  # a lost feedback sample must not hang us: ask now and then
                 msg = self._transport.request(key, {})
-                if msg["status"] in TERMINAL:
+                if msg["status"] in EXECUTION_TERMINAL:
                     final = msg
             if final is not None:
                 if records:

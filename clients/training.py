@@ -22,9 +22,8 @@ import zenoh
 
 from clients.errors import InvalidRequest, RequestTimeout, RSDSError, ServiceUnavailable
 from clients.transport import Transport
-from protocol import decode, encode_array
+from protocol import JOB_TERMINAL, JobStatus, decode, encode_array
 
-TERMINAL = ("succeeded", "failed", "canceled")
 POLL_PERIOD = 1.0  # s: without news, ask the trainer (a lost sample must not hang a wait)
 
 
@@ -55,7 +54,7 @@ class Progress:
 
     @property
     def done(self) -> bool:
-        return self.status in TERMINAL
+        return self.status in JOB_TERMINAL
 
     @classmethod
     def from_msg(cls, msg: dict) -> "Progress":
@@ -107,7 +106,7 @@ class TrainingJob:
 
     def _trainer_gone(self) -> None:
         p = self._latest
-        self._update(Progress(self.id, "failed", p.epoch, p.epochs, p.loss, None,
+        self._update(Progress(self.id, JobStatus.FAILED.value, p.epoch, p.epochs, p.loss, None,
                               f"the trainer {self.trainer} is gone (its liveliness token ended)"))
 
     def _update(self, p: Progress) -> None:
@@ -155,9 +154,9 @@ class TrainingJob:
                 p = self._latest
             if p.done:
                 self.close()
-                if p.status == "succeeded":
+                if p.status == JobStatus.SUCCEEDED.value:
                     return int(p.model_version)
-                cls = TrainingCanceled if p.status == "canceled" else TrainingFailed
+                cls = TrainingCanceled if p.status == JobStatus.CANCELED.value else TrainingFailed
                 raise cls(f"training job {self.id} ({self.skill}) {p.status}: {p.message}", p)
             if deadline is not None and time.monotonic() > deadline:
                 raise RequestTimeout(f"training job {self.id} still {p.status} after {timeout} s "

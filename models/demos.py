@@ -47,9 +47,14 @@ def _check_shapes(i: int, x: torch.Tensor, v: torch.Tensor, manifold: Manifold) 
                              f"(sample {int(bad.nonzero()[0])})")
 
 
-def validate_demos(demos: Any, manifold: Manifold, *, atol: float = ON_MANIFOLD_ATOL):
+def validate_demos(demos: Any, manifold: Manifold, *, atol: float = ON_MANIFOLD_ATOL,
+                   project_velocities: bool = False):
     """[(positions (T, n), velocities (T, n))] -> the same as float64 tensors, positions
-    projected on the manifold and velocities on its tangent spaces; ValueError says why not."""
+    projected on the manifold and velocities on its tangent spaces; ValueError says why not.
+
+    project_velocities: keep the tangent part of velocities that are not tangent instead of
+    refusing them (velocities from finite differences of positions leave a sphere's tangent
+    space by about |v|^2 dt / 2, far above ``atol``)."""
     if isinstance(demos, (str, bytes)) or not isinstance(demos, Sequence) or len(demos) == 0:
         raise ValueError("no demonstrations: demos must be a non-empty list of "
                          "(positions, velocities) pairs")
@@ -64,7 +69,7 @@ def validate_demos(demos: Any, manifold: Manifold, *, atol: float = ON_MANIFOLD_
         if reason:
             raise ValueError(f"demonstration {i} is off the manifold {manifold}: {reason}")
         x = manifold.projx(x)
-        reason = manifold.check_tangent(x, v, atol=atol)
+        reason = None if project_velocities else manifold.check_tangent(x, v, atol=atol)
         if reason:
             raise ValueError(f"demonstration {i}: velocities are not tangent to {manifold}: "
                              f"{reason}")

@@ -18,10 +18,15 @@ from protocol.messages import (
     error_payload,
     parse_error,
 )
+from protocol.status import EXECUTION_TERMINAL, JOB_TERMINAL, ExecutionStatus, JobStatus
 
 __all__ = [
     "DEFAULT_PREFIX",
+    "EXECUTION_TERMINAL",
     "ErrorCode",
+    "ExecutionStatus",
+    "JOB_TERMINAL",
+    "JobStatus",
     "Keys",
     "MAX_BATCH",
     "ProtocolError",

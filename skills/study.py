@@ -26,11 +26,10 @@ evaluation is deterministic).  ``rsds eval lasa`` (apps/eval.py) is its command 
 
 from __future__ import annotations
 
-import ctypes
 import math
-import signal
 import sys
 import time
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -43,6 +42,7 @@ from . import report
 from .evaluate import as_projected, evaluate_model, train_model, trained_kind
 from .figures import plot_metrics, write_shape_figures
 from .lasa import DEFAULT_RADIUS, DEFAULT_SUBSAMPLE, PAPER_SHAPES, available_shapes, load_shape
+from .pool import process_pool
 
 FIGURES = ("first-seed", "all", "none")  # which seeds get field and stability pictures
 
@@ -231,11 +231,7 @@ def run(study: LasaStudy, *, command: str | None = None, record: dict | None = N
             report.append_rows(csv_path, run_unit(task))
             bar.update()
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(study.jobs, mp_context=mp.get_context("spawn"),
-                                 initializer=_exit_with_parent) as pool:
+        with process_pool(study.jobs) as pool:
             futures = {pool.submit(run_unit, t): t for t in tasks}
             for fut in as_completed(futures):
                 t = futures[fut]
@@ -247,11 +243,3 @@ def run(study: LasaStudy, *, command: str | None = None, record: dict | None = N
     _write_summary(study, rows, command, record, time.perf_counter() - start)
     return rows
 
-
-def _exit_with_parent() -> None:
-    """Pool initializer: a worker is killed when the study's process dies (PR_SET_PDEATHSIG),
-    so that stopping ``rsds eval lasa`` with any signal never leaves training running."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # not Linux: Ctrl-C still reaches the whole group
-        pass

@@ -53,69 +53,54 @@ def chart_field(lay, net, c, w, t, dc, dw, at_centre, out, dout, ws):
 
 
 @njit(cache=True)
-def _axpy(out, x, alpha, y):
-    """out <- x + alpha * y, element by element (1-D or 2-D arrays of one shape)."""
-    fo, fx, fy = out.reshape(-1), x.reshape(-1), y.reshape(-1)
-    for q in range(fo.shape[0]):
-        fo[q] = fx[q] + alpha * fy[q]
-
-
-@njit(cache=True)
-def _divide(x, d):
-    """x <- x / d in place (a division, as torch's (k1 + 2 k2 + 2 k3 + k4) / 6)."""
-    fx = x.reshape(-1)
-    for q in range(fx.shape[0]):
-        fx[q] = fx[q] / d
-
-
-@njit(cache=True)
-def chart_step(lay, net, c, w, dc, dw, t, hh, at_centre, rk4, ws, sw):
-    """One solver step w <- w + h inc(c, w, t) with its differential (``flow.euler_increment``
-    / ``flow.rk4_increment``).  sw = (inc, dinc, wt, dwt, acc, dacc)."""
-    inc, dinc, wt, dwt, acc, dacc = sw
-    # one chart_field call site for both solvers (it is large once inlined)
-    for stage in range(4 if rk4 else 1):
-        if stage == 0:
-            wt[:] = w
-            dwt[:, :] = dw
-            ts = t
-        else:  # RK4: k2, k3 at t + h/2, k4 at t + h
-            a = hh if stage == 3 else 0.5 * hh
-            ts = t + hh if stage == 3 else t + 0.5 * hh
-            _axpy(wt, w, a, inc)
-            _axpy(dwt, dw, a, dinc)
-        chart_field(lay, net, c, wt, ts, dc, dwt, at_centre and stage == 0, inc, dinc, ws)
-        if stage == 0:
-            acc[:] = inc
-            dacc[:, :] = dinc
-        else:  # acc = k1 + 2 k2 + 2 k3 + k4
-            wgt = 1.0 if stage == 3 else 2.0
-            _axpy(acc, acc, wgt, inc)
-            _axpy(dacc, dacc, wgt, dinc)
-    if rk4:
-        _divide(acc, 6.0)
-        _divide(dacc, 6.0)
-    _axpy(w, w, hh, acc)
-    _axpy(dw, dw, hh, dacc)
-
-
-@njit(cache=True)
 def integrate(lay, net, charts, x, dx, y, dy, ws, sw):
     """psi(x) into y and its differential along dx (k, n) into dy (``flow.integrate``, forward).
-    sw: solver work arrays (c, w, dc, dw, then chart_step's)."""
+    sw: solver work arrays (c, w, dc, dw, inc, dinc, wt, dwt, acc, dacc).  One function with
+    the solver stages inline: split into a step function it measured 10% slower."""
     ftype, fstart, fsize = lay
     n_charts, steps, rk4 = charts
-    c, w, dc, dw, step_work = sw
+    c, w, dc, dw, inc, dinc, wt, dwt, acc, dacc = sw
     total = n_charts * steps
     hh = 1.0 / total
     c[:] = x
     dc[:, :] = dx
+    kd, n = dw.shape
     for i in range(n_charts):
         w[:] = 0.0
         dw[:, :] = 0.0
         for j in range(steps):
-            chart_step(lay, net, c, w, dc, dw, (i * steps + j) / total, hh, j == 0, rk4, ws,
-                       step_work)
+            t = (i * steps + j) / total
+            # one chart_field call site for both solvers (it is large once inlined)
+            for stage in range(4 if rk4 else 1):
+                if stage == 0:
+                    wt[:] = w
+                    dwt[:, :] = dw
+                    ts = t
+                else:  # RK4 (flow.rk4_increment): k2, k3 at t + h/2, k4 at t + h
+                    a = hh if stage == 3 else 0.5 * hh
+                    ts = t + hh if stage == 3 else t + 0.5 * hh
+                    for q in range(n):
+                        wt[q] = w[q] + a * inc[q]
+                    for r in range(kd):
+                        for q in range(n):
+                            dwt[r, q] = dw[r, q] + a * dinc[r, q]
+                chart_field(lay, net, c, wt, ts, dc, dwt, j == 0 and stage == 0, inc, dinc, ws)
+                if stage == 0:
+                    acc[:] = inc
+                    dacc[:, :] = dinc
+                else:  # acc = k1 + 2 k2 + 2 k3 + k4
+                    wgt = 1.0 if stage == 3 else 2.0
+                    for q in range(n):
+                        acc[q] = acc[q] + wgt * inc[q]
+                    for r in range(kd):
+                        for q in range(n):
+                            dacc[r, q] = dacc[r, q] + wgt * dinc[r, q]
+            scale = 6.0 if rk4 else 1.0  # Euler: acc / 1 is acc, bit for bit
+            for q in range(n):
+                w[q] = w[q] + hh * (acc[q] / scale)
+            for r in range(kd):
+                for q in range(n):
+                    dw[r, q] = dw[r, q] + hh * (dacc[r, q] / scale)
         expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, y, dy, ws[2])
         c[:] = y
         dc[:, :] = dy
@@ -224,7 +209,7 @@ def _workspace(n, d, width, n_factors):
     ws = (np.empty(n), np.empty((d, n)), np.empty((n_factors, 4)), mlp)
     step = (np.empty(n), np.empty((d, n)), np.empty(n), np.empty((d, n)), np.empty(n),
             np.empty((d, n)))
-    sw = (np.empty(n), np.empty(n), np.empty((d, n)), np.empty((d, n)), step)
+    sw = (np.empty(n), np.empty(n), np.empty((d, n)), np.empty((d, n))) + step
     wk = (ws, sw, np.empty((d, n)), np.empty((d, n)), np.empty((d, n)), np.empty(n),
           np.empty((d, d)), np.empty(d))
     return wk, np.empty(n), np.empty(n)

@@ -31,57 +31,44 @@ def tanh(x):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _input_layer(w_in, b_in, z, t, dz, h, dh):
-    """h = W [z, t] + b and dh = W_z dz."""
+def mlp_jvp(net, z, t, dz, e, de, work):
+    """e = eta(z, t), de = D_z eta along dz (k, n) (``flow.mlp_jvp``).  One function, not a
+    layer helper per step: the helpers measured 15% slower (fewer loops fused)."""
+    w_in, b_in, w_hid, b_hid, w_out, b_out = net
+    h, h2, dh, dh2, g = work
     n = z.shape[0]
-    for o in range(b_in.shape[0]):
+    width = b_in.shape[0]
+    kd = dz.shape[0]
+    for o in range(width):
         acc = 0.0
         for i in range(n):
             acc += z[i] * w_in[o, i]
         h[o] = acc + t * w_in[o, n] + b_in[o]
-        for k in range(dz.shape[0]):
+        for k in range(kd):
             acc = 0.0
             for i in range(n):
                 acc += dz[k, i] * w_in[o, i]
             dh[k, o] = acc
-
-
-@njit(cache=True, fastmath=_FAST)
-def _activate(h, dh, a, da, g):
-    """a = tanh(h), da = tanh'(h) dh."""
-    for o in range(h.shape[0]):
-        act = tanh(h[o])
-        a[o] = act
-        g[o] = 1.0 - act * act
-    for k in range(dh.shape[0]):
-        for i in range(h.shape[0]):
-            da[k, i] = g[i] * dh[k, i]
-
-
-@njit(cache=True, fastmath=_FAST)
-def _dense(w, b, a, da, h, dh):
-    """h = W a + b and dh = W da."""
-    width = a.shape[0]
-    for o in range(b.shape[0]):
-        acc = 0.0
-        for i in range(width):
-            acc += a[i] * w[o, i]
-        h[o] = acc + b[o]
-        for k in range(da.shape[0]):
+    for layer in range(w_hid.shape[0] + 1):  # the hidden layers, then the output layer
+        for o in range(width):
+            a = tanh(h[o])
+            h2[o] = a
+            g[o] = 1.0 - a * a
+        for k in range(kd):
+            for i in range(width):
+                dh2[k, i] = g[i] * dh[k, i]
+        last = layer == w_hid.shape[0]
+        w = w_out if last else w_hid[layer]
+        b = b_out if last else b_hid[layer]
+        y = e if last else h
+        dy = de if last else dh
+        for o in range(b.shape[0]):
             acc = 0.0
             for i in range(width):
-                acc += da[k, i] * w[o, i]
-            dh[k, o] = acc
-
-
-@njit(cache=True, fastmath=_FAST)
-def mlp_jvp(net, z, t, dz, e, de, work):
-    """e = eta(z, t), de = D_z eta along dz (k, n) (``flow.mlp_jvp``)."""
-    w_in, b_in, w_hid, b_hid, w_out, b_out = net
-    h, a, dh, da, g = work
-    _input_layer(w_in, b_in, z, t, dz, h, dh)
-    for layer in range(w_hid.shape[0]):
-        _activate(h, dh, a, da, g)
-        _dense(w_hid[layer], b_hid[layer], a, da, h, dh)
-    _activate(h, dh, a, da, g)
-    _dense(w_out, b_out, a, da, e, de)
+                acc += h2[i] * w[o, i]
+            y[o] = acc + b[o]
+            for k in range(kd):
+                acc = 0.0
+                for i in range(width):
+                    acc += dh2[k, i] * w[o, i]
+                dy[k, o] = acc

@@ -96,7 +96,6 @@ class FastField:
         self.kind = model.kind
         self.manifold = model.manifold
         self.ambient_dim = model.manifold.ambient_dim
-        self.source_dtype = model.dtype
         flay, fdim = _layout(model.flow_manifold)
         olay, _ = _layout(model.manifold)
         mag = model.magnitude

@@ -21,6 +21,7 @@ import zenoh
 import sim
 from protocol import (
     ErrorCode,
+    ExecutionStatus,
     ProtocolError,
     decode,
     decode_array,
@@ -145,7 +146,7 @@ class Goals:
             raise ProtocolError(ErrorCode.INVALID_ARGUMENT, str(exc)) from None
         log.info("goal %s: %s toward %s (%s)", gid, skill, np.round(goal, 4).tolist(),
                  clock.value)
-        return {"goal_id": gid, "status": sim.ExecutionStatus.ACCEPTED.value, "skill": skill}
+        return {"goal_id": gid, "status": ExecutionStatus.ACCEPTED.value, "skill": skill}
 
     def _skill_attractor(self, skill: str) -> np.ndarray:
         replies = list(self.service.session.get(self.keys.info(skill), payload=encode({}),
@@ -225,7 +226,8 @@ class Goals:
         fb = goal.executor.feedback()
         jl, ja = goal.executor.peak_jerk
         return {
-            "goal_id": goal.gid, "skill": goal.skill, "status": fb.status.value,
+            "goal_id": goal.gid, "skill": goal.skill,
+            "status": ExecutionStatus(fb.status.value).value,  # sim's lifecycle -> the wire word
             "reason": fb.reason, "pose": fb.pose.tolist(), "goal": fb.goal.tolist(),
             "position_error": fb.position_error, "orientation_error": fb.orientation_error,
             "duration": fb.time_s, "wall_time": time.monotonic() - goal.wall_start,
@@ -246,7 +248,7 @@ class Goals:
         summary = self._summary(goal)
         if goal.preempted_by:
             summary["reason"] = f"preempted by goal {goal.preempted_by}"
-        if summary["status"] == "aborted" and goal.source.last_error:
+        if summary["status"] == ExecutionStatus.ABORTED.value and goal.source.last_error:
             summary["reason"] += f" (last error: {goal.source.last_error})"
         goal.result = summary
         self._publish(goal, summary)

@@ -18,11 +18,12 @@ import shutil
 import time
 from pathlib import Path
 
+from protocol.status import JOB_TERMINAL, JobStatus
 from services.trainer.demofile import load_demos, save_demos
 
-QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELED = (
-    "queued", "running", "succeeded", "failed", "canceled")
-TERMINAL = (SUCCEEDED, FAILED, CANCELED)
+# The wire's status words (protocol.status), as the plain strings the job files hold.
+QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELED = (s.value for s in JobStatus)
+TERMINAL = JOB_TERMINAL
 
 JOB_FILE, DEMOS_FILE, STATUS_FILE, LOG_FILE, MODEL_FILE, PID_FILE = (
     "job.json", "demos.npz", "status.json", "worker.log", "model.rsds", "worker.pid")

@@ -157,7 +157,9 @@ def check_demos(demos: list, manifold: Manifold,
     if total > MAX_SAMPLES:
         raise _invalid(f"more than {MAX_SAMPLES} samples in all; subsample the demonstrations")
     try:
-        checked = models.validate_demos(demos, manifold)
+        # Velocities are kept by their tangent part (docs/trainer.md): a demonstration's
+        # finite-difference velocities are not tangent to a sphere to 1e-3.
+        checked = models.validate_demos(demos, manifold, project_velocities=True)
         models.common_goal(manifold, checked, goal_tolerance)
     except ValueError as exc:
         raise _invalid(str(exc)) from None

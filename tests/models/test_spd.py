@@ -56,8 +56,8 @@ def test_exp_log_dist_metric(n, seed):
         assert torch.allclose(m.logmap(x[i], y[i]), u[i], atol=ATOL)
     # affine invariance: X -> A X A^T is an isometry
     a = torch.randn(n, n, generator=_gen(seed + 3), dtype=x.dtype) + 2 * torch.eye(n)
-    move = lambda p: (a @ p.reshape(-1, n, n) @ a.T).reshape(p.shape)  # noqa: E731 (a one-liner)
-    assert torch.allclose(m.dist(move(x), move(y)), m.dist(x, y), atol=1e-8)
+    ax, ay = ((a @ p.reshape(-1, n, n) @ a.T).reshape(p.shape) for p in (x, y))
+    assert torch.allclose(m.dist(ax, ay), m.dist(x, y), atol=1e-8)
 
 
 @pytest.mark.parametrize("seed", SEEDS)

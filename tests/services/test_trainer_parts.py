@@ -47,8 +47,9 @@ def refusal(fn, *args) -> str:
 def test_good_demonstrations_pass_projected():
     m = check_manifold(S2)
     x, v = good_demos()[0]
-    # slightly off (within the tolerance, models.manifolds.ON_MANIFOLD_ATOL): projected back
-    noisy = [(x * (1 + 0.2 * ON_MANIFOLD_ATOL), v + 0.5 * ON_MANIFOLD_ATOL * x)] + good_demos()[1:]
+    # slightly off (positions within models.manifolds.ON_MANIFOLD_ATOL; velocities with a
+    # normal part, as finite differences have): projected back
+    noisy = [(x * (1 + 0.2 * ON_MANIFOLD_ATOL), v + 0.01 * x)] + good_demos()[1:]
     out = check_demos(noisy, m)
     np.testing.assert_allclose(np.linalg.norm(out[0][0], axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(np.sum(out[0][0] * out[0][1], axis=1), 0.0, atol=1e-12)

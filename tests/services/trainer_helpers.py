@@ -20,9 +20,9 @@ def geodesic_bytes(skill: str, version: int, *, speed: float = 1.0, manifold: st
     import torch
 
     import models
-    from models.manifolds import Euclidean, Product, Sphere
+    from models.manifolds import Sphere, pose_manifold
 
-    m = Product(Euclidean(3), Sphere(3)) if manifold == "pose" else Sphere(2)
+    m = pose_manifold() if manifold == "pose" else Sphere(2)
     goal = POSE_GOAL if manifold == "pose" else NORTH
     model = models.RSDS.geodesic(m, torch.as_tensor(goal if attractor is None else attractor),
                                  speed=speed)
