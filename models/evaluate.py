@@ -1,4 +1,4 @@
-"""Rollouts and the success-rate metric (DESIGN.md section 6).
+"""Rollouts and the success-rate metric (docs/metrics.md, docs/models.md section 6).
 
 Success rate: ``n_starts`` initial states drawn uniformly on the manifold (Euclidean factors:
 uniform in the cube attractor +- ``radius``) with a fixed seed, integrated by Exp-map Euler

@@ -1,7 +1,7 @@
 """The latent canonical field, the Riemannian RBF magnitude and k-means on a manifold.
 
 Paper eq. 5 and appendix E:  xdot = k(x) * phi(d) * u / |u|,  u = D psi*(y) g_n(y),
-with g_n(y) = Log_y(y*) / |Log_y(y*)|, r = |Log_y(y*)|, and (our addition, DESIGN.md section 4)
+with g_n(y) = Log_y(y*) / |Log_y(y*)|, r = |Log_y(y*)|, and (our addition, docs/models.md section 4)
 phi(d) = tanh(d(x, x*) / goal_radius), a smooth factor that is 0 only at the attractor so that a
 robot does not chatter at the goal; it keeps dV/dt < 0 wherever r > 0.
 """

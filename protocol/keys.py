@@ -13,6 +13,17 @@ from dataclasses import dataclass
 DEFAULT_PREFIX = "rsds"
 
 # A name that is safe as one key-expression chunk: no '/', no wildcards, no '$'.
+# The keys under rsds/robot/<id>/ and rsds/robot/<id>/goal/<gid>/ (docs/protocol.md).
+ROBOT_LEAVES = ("state", "execute", "perturb", "reset", "camera")
+GOAL_LEAVES = ("feedback", "result", "shift", "cancel")
+
+
+def _leaf(leaf: str, known: tuple[str, ...]) -> str:
+    if leaf not in known:
+        raise ValueError(f"unknown key {leaf!r}; expected one of {list(known)}")
+    return leaf
+
+
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
 
 
@@ -84,16 +95,17 @@ class Keys:
 
     # robot (simulator service)
     def robot(self, robot: str, leaf: str) -> str:
-        return f"{self.prefix}/robot/{check_name('robot', robot)}/{leaf}"
+        return f"{self.prefix}/robot/{check_name('robot', robot)}/{_leaf(leaf, ROBOT_LEAVES)}"
 
     def goal(self, robot: str, goal_id: str, leaf: str) -> str:
         return (
             f"{self.prefix}/robot/{check_name('robot', robot)}/goal/"
-            f"{check_name('goal', goal_id)}/{leaf}"
+            f"{check_name('goal', goal_id)}/{_leaf(leaf, GOAL_LEAVES)}"
         )
 
     def goal_any(self, robot: str, leaf: str) -> str:
-        return f"{self.prefix}/robot/{check_name('robot', robot)}/goal/*/{leaf}"
+        return (f"{self.prefix}/robot/{check_name('robot', robot)}/goal/*/"
+                f"{_leaf(leaf, GOAL_LEAVES)}")
 
     # liveliness
     def alive(self, service: str, instance: str) -> str:

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .demoset import DemoSet, check_subsample, held_out_last, log_velocities, subsample_indices
+
 # The shapes of the paper's LASA-on-S^2 study (section 4.1 and appendix F).
 PAPER_SHAPES = ("PShape", "GShape", "WShape", "Multi_Models_1", "Sharpc", "Spoon", "Sshape")
 
@@ -44,9 +46,6 @@ DEFAULT_HELD_OUT = 6  # the last of the 7 demonstrations is the test demonstrati
 NORTH_POLE = (0.0, 0.0, 1.0)
 # Fixed tangent basis of T_g S^2 at the north pole: planar (p_1, p_2) -> ambient (p_1, p_2, 0).
 TANGENT_BASIS = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
-
-Demo = tuple[torch.Tensor, torch.Tensor]  # positions (T, 3) on S^2, velocities (T, 3) in rad/s
-
 
 @functools.lru_cache(maxsize=1)
 def _dataset():
@@ -88,47 +87,12 @@ def to_sphere(planar: torch.Tensor, scale: float) -> torch.Tensor:
     return _sphere().expmap(goal, u)
 
 
-def log_velocities(positions: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
-    """v_t = Log_{x_t}(x_{t+1}) / (t_{t+1} - t_t) for t < T - 1, and v_{T-1} = 0 (at the goal)."""
-    v = torch.zeros_like(positions)
-    dt = (times[1:] - times[:-1]).unsqueeze(-1)
-    v[:-1] = _sphere().logmap(positions[:-1], positions[1:]) / dt
-    return v
-
-
-def subsample_indices(length: int, every: int) -> np.ndarray:
-    """Every ``every``-th index of range(length), always including the last one."""
-    idx = np.arange(0, length, every)
-    if idx[-1] != length - 1:
-        idx = np.append(idx, length - 1)
-    return idx
-
-
 @dataclass
-class LasaSkill:
-    """One LASA shape on S^2, ready for ``models.train``.
+class LasaSkill(DemoSet):
+    """One LASA shape on S^2 (a ``DemoSet``): positions on the unit sphere, velocities in rad/s,
+    ``goal`` the north pole; ``scale`` (rad/mm) maps planar mm to geodesic rad."""
 
-    ``train_demos`` and ``test_demo`` are (positions (T, 3), velocities (T, 3)) float64 pairs,
-    positions on the unit sphere, velocities in rad/s tangent at them; ``times`` (T,) in s per
-    demonstration (train ones first, the test one last); ``goal`` is the north pole (3,),
-    the common end of every demonstration; ``scale`` (rad/mm) maps planar mm to geodesic rad.
-    """
-
-    name: str
-    manifold: object
-    goal: torch.Tensor
-    train_demos: list[Demo]
-    test_demo: Demo
-    times: list[torch.Tensor]
-    radius: float
     scale: float
-    subsample: int
-    held_out: int
-
-    @property
-    def demos(self) -> list[Demo]:
-        """All 7 demonstrations, the training ones first and the held-out one last."""
-        return [*self.train_demos, self.test_demo]
 
 
 def load_shape(name: str, *, radius: float = DEFAULT_RADIUS, subsample: int = DEFAULT_SUBSAMPLE,
@@ -144,15 +108,11 @@ def load_shape(name: str, *, radius: float = DEFAULT_RADIUS, subsample: int = DE
     """
     if not (isinstance(radius, (int, float)) and 0.0 < radius < math.pi):
         raise ValueError(f"radius must be in (0, pi) rad, got {radius!r}")
-    if isinstance(subsample, bool) or not isinstance(subsample, int) or subsample < 1:
-        raise ValueError(f"subsample must be a positive integer, got {subsample!r}")
+    check_subsample(subsample)
     raw = planar_demos(name)
-    if isinstance(held_out, bool) or not isinstance(held_out, int) or not 0 <= held_out < len(raw):
-        raise ValueError(f"held_out must be an index in [0, {len(raw) - 1}], got {held_out!r}")
-
+    order = held_out_last(len(raw), held_out)
     far = max(np.linalg.norm(p, axis=1).max() for p, _ in raw)
     scale = float(radius / far)
-    order = [i for i in range(len(raw)) if i != held_out] + [held_out]
     demos, times = [], []
     for i in order:
         p, t = raw[i]
@@ -160,7 +120,7 @@ def load_shape(name: str, *, radius: float = DEFAULT_RADIUS, subsample: int = DE
         planar = torch.as_tensor(p[idx], dtype=dtype)
         ts = torch.as_tensor(t[idx], dtype=dtype)
         x = to_sphere(planar, scale)
-        demos.append((x, log_velocities(x, ts)))
+        demos.append((x, log_velocities(_sphere(), x, ts)))
         times.append(ts)
     return LasaSkill(name=name, manifold=_sphere(), goal=torch.tensor(NORTH_POLE, dtype=dtype),
                      train_demos=demos[:-1], test_demo=demos[-1], times=times, radius=float(radius),

@@ -38,7 +38,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .lasa import PAPER_SHAPES, subsample_indices
+from .demoset import DemoSet, check_subsample, held_out_last, log_velocities, subsample_indices
+from .lasa import PAPER_SHAPES
 
 DATA_DIR = Path(__file__).resolve().parent / "data" / "r-lasa"
 MANIFOLDS = ("uq", "spd")
@@ -49,8 +50,6 @@ GOAL_ATOL = 1e-6  # largest distance of a demonstration's end from the common go
 # manifold -> (folder, file suffix, struct variable, field with the points)
 _LAYOUT = {"uq": ("uq", "_UQ.mat", "demoUQ", "quat"), "spd": ("spd", "_SPD.mat", "demoSPD", "spd")}
 _NAME = re.compile(r"^[A-Za-z0-9_]+$")
-
-Demo = tuple[torch.Tensor, torch.Tensor]  # positions (T, n) on the manifold, velocities (T, n)
 
 __all__ = ["load_rlasa", "available_shapes", "rlasa_path", "RLasaSkill", "PAPER_SHAPES",
            "MANIFOLDS", "DATA_DIR"]
@@ -153,40 +152,13 @@ def sign_continuous(q: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return q
 
 
-def log_velocities(m, positions: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
-    """v_t = Log_{x_t}(x_{t+1}) / (t_{t+1} - t_t) for t < T - 1, and v_{T-1} = 0 (the goal)."""
-    v = torch.zeros_like(positions)
-    dt = (times[1:] - times[:-1]).unsqueeze(-1)
-    v[:-1] = m.logmap(positions[:-1], positions[1:]) / dt
-    return v
-
-
 @dataclass
-class RLasaSkill:
-    """One R-LASA shape on S^3 or SPD(2), ready for ``models.train`` (like ``LasaSkill``).
+class RLasaSkill(DemoSet):
+    """One R-LASA shape on S^3 or SPD(2) (a ``DemoSet``): positions in the manifold's ambient
+    coordinates (n = 4 both ways: (x, y, z, w); the row-major 2x2 matrix), velocities in
+    manifold units per second; ``manifold_name`` is "uq" or "spd"."""
 
-    ``train_demos`` and ``test_demo`` are (positions (T, n), velocities (T, n)) pairs:
-    positions on ``manifold`` in its ambient coordinates (n = 4 both ways: (x, y, z, w);
-    the row-major 2x2 matrix), velocities tangent at them in manifold units per second;
-    ``times`` (T,) in s per demonstration (train ones first, the test one last); ``goal``
-    (n,) is the common end of every demonstration; ``radius`` the largest geodesic distance
-    of a sample from the goal."""
-
-    name: str
     manifold_name: str
-    manifold: object
-    goal: torch.Tensor
-    train_demos: list[Demo]
-    test_demo: Demo
-    times: list[torch.Tensor]
-    radius: float
-    subsample: int
-    held_out: int
-
-    @property
-    def demos(self) -> list[Demo]:
-        """All demonstrations, the training ones first and the held-out one last."""
-        return [*self.train_demos, self.test_demo]
 
 
 def _goal(manifold: str, path: Path, raws: list[np.ndarray]) -> np.ndarray:
@@ -214,19 +186,15 @@ def load_rlasa(shape: str, manifold: str = "uq", *, subsample: int = DEFAULT_SUB
     root:      folder with ``uq/`` and ``spd/`` (default: the vendored data).
     """
     _check_manifold(manifold)
-    if isinstance(subsample, bool) or not isinstance(subsample, int) or subsample < 1:
-        raise ValueError(f"subsample must be a positive integer, got {subsample!r}")
+    check_subsample(subsample)
     path = rlasa_path(shape, manifold, root)
     structs = _read_structs(path, manifold)
-    if isinstance(held_out, bool) or not isinstance(held_out, int) \
-            or not 0 <= held_out < len(structs):
-        raise ValueError(f"held_out must be an index in [0, {len(structs) - 1}], got {held_out!r}")
+    order = held_out_last(len(structs), held_out)
     raws, dts = zip(*(_raw_demo(path, i, d, manifold) for i, d in enumerate(structs)),
                     strict=True)
     goal = _goal(manifold, path, list(raws))
     m = _manifold(manifold)
     goal_t = torch.as_tensor(goal, dtype=dtype)
-    order = [i for i in range(len(raws)) if i != held_out] + [held_out]
     demos, times = [], []
     for i in order:
         points = sign_continuous(raws[i], goal) if manifold == "uq" else raws[i]

@@ -76,7 +76,8 @@ def test_nothing_outside_apps_imports_apps(folder):
 def test_the_checker_names_a_violation(tmp_path, monkeypatch):
     """The rule above can fail: a clients module importing torch is reported with its line."""
     (tmp_path / "clients").mkdir()
-    (tmp_path / "clients" / "bad.py").write_text("import numpy\n\ndef f():\n    from torch import nn\n")
+    source = "import numpy\n\ndef f():\n    from torch import nn\n"
+    (tmp_path / "clients" / "bad.py").write_text(source)
     monkeypatch.setattr(sys.modules[__name__], "REPO", tmp_path)
     assert violations("clients") == ["clients/bad.py:4 imports torch"]
 

@@ -102,14 +102,7 @@ def logmap(ftype, fstart, fsize, x, y, out):
             for i in range(a, a + m):
                 out[i] = y[i] - x[i]
             continue
-        c = 0.0
-        for i in range(a, a + m):
-            c += x[i] * y[i]
-        s2 = 0.0
-        for i in range(a, a + m):
-            ui = y[i] - c * x[i]
-            out[i] = ui
-            s2 += ui * ui
+        c, s2 = sphere_cos_sin2(x, y, a, m)
         if c < 0 and s2 < SQRT_TINY:  # cut locus: pi times the first tangent basis row
             sign, vv = householder(x, a, m)
             householder_row(x, a, m, 0, sign, vv, math.pi, out)
@@ -120,7 +113,21 @@ def logmap(ftype, fstart, fsize, x, y, out):
             s = math.sqrt(max(s2, TINY))
             ratio = math.atan2(s, c) / s
         for i in range(a, a + m):
-            out[i] = ratio * out[i]
+            out[i] = ratio * (y[i] - c * x[i])
+
+
+@njit(cache=True)
+def sphere_cos_sin2(x, y, a, m):
+    """(cos, sin^2) of the angle between the unit vectors x[a:a+m] and y[a:a+m]; the sine from
+    the residual y - cos x, which stays accurate where the angle is small."""
+    c = 0.0
+    for i in range(a, a + m):
+        c += x[i] * y[i]
+    s2 = 0.0
+    for i in range(a, a + m):
+        ui = y[i] - c * x[i]
+        s2 += ui * ui
+    return c, s2
 
 
 @njit(cache=True)
@@ -158,13 +165,7 @@ def dist(ftype, fstart, fsize, product, x, y):
                 n2 += di * di
             d = math.sqrt(n2) if n2 > TINY else 0.0
         else:
-            c = 0.0
-            for i in range(a, a + m):
-                c += x[i] * y[i]
-            s2 = 0.0
-            for i in range(a, a + m):
-                ui = y[i] - c * x[i]
-                s2 += ui * ui
+            c, s2 = sphere_cos_sin2(x, y, a, m)
             d = math.atan2(math.sqrt(max(s2, TINY)), c)
         acc += d * d
         single = d

@@ -9,7 +9,7 @@ Differentials used by the flow (``expmap_jvp``, ``chart_velocity_jvp``) take *ta
 tensors of shape ``(..., k, ambient_dim)`` holding k directional derivatives of the matching
 point or vector of shape ``(..., ambient_dim)``.  They are the exact derivatives of the
 ambient formulas, which is what makes the pullback the exact inverse differential of the
-discrete map ``psi`` (DESIGN.md section 4).
+discrete map ``psi`` (docs/models.md section 3).
 
 Adding a manifold (SPD, say) is one module: subclass ``Manifold``, implement the abstract
 verbs, decorate with ``@register("name")``, add one case to ``tests/models/test_manifolds.py``.

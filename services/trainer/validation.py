@@ -27,6 +27,9 @@ MAX_SAMPLES = 500_000  # over all demonstrations
 # The wire's names of two TrainSettings fields (kept: the job schema predates TrainSettings).
 WIRE_NAMES = {"goal_tol": "goal_tolerance", "num_threads": "threads"}
 _FIELD_OF = {wire: name for name, wire in WIRE_NAMES.items()}
+# On the wire, null for these model hyper-parameters has always meant "the default" (for
+# layer_lipschitz the library reads None as "no spectral bound", which a job may not ask for).
+NULL_IS_DEFAULT = ("hidden_layers", "n_charts", "steps_per_chart", "layer_lipschitz", "kappa_max")
 
 
 def _int_in(lo: int, hi: int):
@@ -90,7 +93,8 @@ def check_settings(settings: Any) -> dict:
         if reason is not None:
             raise _invalid(f"setting {name} {reason}, got {value!r}")
         job[name] = float(value) if isinstance(default, float) else value
-    wanted = {_FIELD_OF.get(k, k): v for k, v in settings.items() if k not in JOB_SETTINGS}
+    wanted = {_FIELD_OF.get(k, k): v for k, v in settings.items() if k not in JOB_SETTINGS
+              and not (v is None and k in NULL_IS_DEFAULT)}
     try:
         train = models.TrainSettings.from_dict(wanted)
     except ValueError as exc:  # names the field and why

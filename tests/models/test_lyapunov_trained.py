@@ -74,7 +74,7 @@ def test_lyapunov_decreases_on_the_shipped_pose_skill():
 
 
 def test_speed_is_bounded_below_away_from_the_goal(trained_gshape):
-    """No stall far from the goal (DESIGN.md section 4): |xdot| >= speed * exp(-kappa_max) *
+    """No stall far from the goal (docs/models.md section 4): |xdot| >= speed * exp(-kappa_max) *
     tanh(d(x, x*) / goal_radius) everywhere, whatever psi does to distances."""
     model = trained_gshape
     g = torch.Generator().manual_seed(13)

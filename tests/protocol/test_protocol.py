@@ -92,6 +92,17 @@ def test_keys_reject_wildcards_and_slashes():
         Keys("rsds/*")
 
 
+def test_robot_keys_are_the_documented_leaves_only():
+    keys = Keys("rsds")
+    assert keys.robot("panda", "execute") == "rsds/robot/panda/execute"
+    assert keys.goal("panda", "g1", "shift") == "rsds/robot/panda/goal/g1/shift"
+    assert keys.goal_any("panda", "result") == "rsds/robot/panda/goal/*/result"
+    for call in (lambda: keys.robot("panda", "executee"), lambda: keys.goal("panda", "g", "state"),
+                 lambda: keys.goal_any("panda", "*")):
+        with pytest.raises(ValueError, match="unknown key"):
+            call()
+
+
 def test_alive_keys_are_read_back_by_position_under_any_prefix(monkeypatch):
     keys = Keys("lab/arm1")  # a prefix of two chunks
     key = keys.alive("skill_server", "abc")

@@ -92,6 +92,17 @@ def test_settings_whitelist():
     assert "min_success_rate" in refusal(check_settings, {"min_success_rate": 1.5})
 
 
+def test_null_model_settings_mean_the_defaults():
+    """The job schema's null: the default for the model's hyper-parameters (never "no bound"
+    on the layers), "all samples" for samples_per_demo."""
+    defaults = check_settings({})
+    s = check_settings({"layer_lipschitz": None, "hidden_layers": None, "kappa_max": None,
+                        "samples_per_demo": None})
+    assert s["layer_lipschitz"] == defaults["layer_lipschitz"] is not None
+    assert s["hidden_layers"] == defaults["hidden_layers"] and s["kappa_max"] is not None
+    assert s["samples_per_demo"] is None
+
+
 def test_skill_and_manifold_are_checked():
     assert check_skill("angle") == "angle"
     assert "invalid skill name" in refusal(check_skill, "a/b")

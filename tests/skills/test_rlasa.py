@@ -7,7 +7,8 @@ import scipy.io
 import torch
 
 from models.manifolds import SPD, Sphere
-from skills.lasa import PAPER_SHAPES, subsample_indices
+from skills.demoset import subsample_indices
+from skills.lasa import PAPER_SHAPES
 from skills.rlasa import DATA_DIR, MANIFOLDS, available_shapes, load_rlasa, rlasa_path
 
 torch.set_num_threads(1)  # the machine is shared
