@@ -39,11 +39,11 @@ sys.path.insert(0, str(REPO))
 
 from models import RSDS  # noqa: E402 (needs the path set above)
 from models.fast import compile_field  # noqa: E402 (needs the path set above)
-from models.manifolds import Euclidean, Product, Sphere  # noqa: E402 (needs the path set above)
+from models.manifolds import Sphere, pose_manifold  # noqa: E402 (needs the path set above)
 
 CASES = {
     "S2_w32": (Sphere(2), [0.0, 0.6, 0.8], 32),
-    "R3xS3_w16": (Product(Euclidean(3), Sphere(3)), [0.3, -0.2, 0.5, 0.0, 0.0, 0.6, 0.8], 16),
+    "R3xS3_w16": (pose_manifold(), [0.3, -0.2, 0.5, 0.0, 0.0, 0.6, 0.8], 16),
 }
 BATCH_SIZES = (1, 100, 10_000)
 

@@ -10,10 +10,10 @@ import numpy as np
 
 from models import RSDS, EuclideanFlow
 from models.fast import compile_field
-from models.manifolds import Euclidean, Product, Sphere
+from models.manifolds import Sphere, pose_manifold
 
 t0 = time.perf_counter()
-pose = Product(Euclidean(3), Sphere(3))
+pose = pose_manifold()
 for model in (RSDS(Sphere(2), [0.0, 0.0, 1.0], {"width": 4}),
               RSDS(pose, [0.5, 0, 0.4, 1, 0, 0, 0], {"width": 4, "solver": "rk4"}),
               RSDS.geodesic(pose, [0.5, 0, 0.4, 1, 0, 0, 0]),
