@@ -5,6 +5,11 @@
 #
 # All services share the host network: they talk over Zenoh on loopback endpoints
 # (protocol/zenoh.json5), and find each other through liveliness, so start order is free.
+#
+# A cell of one or more hosts (docs/services.md "Cells") adds the `router` service, which is
+# in the `cell` profile and so starts only when named: on each host
+#   RSDS_ZENOH_CONFIG=deploy/service.json5 RSDS_CELL_DIR=<secrets> rsds up router [SERVICE ...]
+# runs that host's router and the services chosen for it, connected to the router only.
 # `rsds up` reads `command`, `environment` and `restart` from this file; `healthcheck` is used by
 # `docker compose` and, locally, by `rsds status`.
 name: rsds
@@ -19,6 +24,26 @@ x-service: &service
   restart: unless-stopped
 
 services:
+  router:
+    <<: *service
+    profiles: [cell]  # not part of the single-host default; `rsds up router ...` names it
+    command: ["rsds", "serve", "router"]
+    environment:
+      # No value: taken from the caller's environment (see the header). Unset: the one-host
+      # router (deploy/one-host/router.json5, deploy/access_control.json5, var/cell).
+      RSDS_ROUTER_CONFIG:
+      RSDS_ACCESS_CONTROL:
+      RSDS_CELL_DIR:
+      RSDS_ZENOH_LISTEN:
+      RSDS_ZENOH_CONNECT:
+      RSDS_LOG_LEVEL: "INFO"
+    healthcheck:
+      test: ["CMD", "rsds", "health", "router"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 10s
+
   skill-server:
     <<: *service
     command: ["rsds", "serve", "skill-server"]

@@ -23,6 +23,7 @@ SERVICES = {
     "skill-server": "services.skill_server.server",
     "sim": "services.sim.service",
     "trainer": "services.trainer.service",
+    "router": "services.router",  # a cell host's Zenoh router (docs/services.md "Cells")
 }
 
 # Further subcommands living in other modules: name -> (module, help).
@@ -30,6 +31,8 @@ EXTENSIONS = {
     "demo": ("apps.demo", "run the main job: the stack, a skill execution, a goal shift, a push"),
     "eval": ("apps.eval", "reproduce the paper's studies (rsds eval lasa ...)"),
     "train": ("apps.train", "train a skill from a demonstration file or lasa:<shape>"),
+    "stats": ("apps.stats", "the services' telemetry, live, one line per service"),
+    "dashboard": ("apps.dashboard", "a live browser dashboard of the cell (viser)"),
 }
 
 

@@ -20,9 +20,12 @@ from clients.errors import (
 from clients.pose import Pose
 from clients.robot import Execution, Feedback, Result
 from clients.skill_client import SkillClient, SkillInfo, SkillSummary, VersionedVelocity
+from clients.teach import Demonstration, TeachSession
 from clients.training import Progress, TrainingCanceled, TrainingFailed, TrainingJob
 
 __all__ = [
+    "Demonstration",
+    "TeachSession",
     "Execution",
     "Feedback",
     "Pose",

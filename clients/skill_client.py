@@ -14,10 +14,12 @@ import zenoh
 from clients.errors import InvalidRequest, RSDSError, ServiceUnavailable
 from clients.pose import as_pose
 from clients.robot import Execution, state_from_msg
+from clients.teach import TeachSession
 from clients.training import Progress, TrainingJob, demos_message, manifold_spec
 from clients.transport import Transport, check_timeout
 from protocol import Keys, decode_array, encode_with_array
 from protocol.config import key_prefix, zenoh_config
+from protocol.connect import open_session
 from protocol.keys import check_name
 
 DEFAULT_TIMEOUT = 2.0  # s, for every call unless given
@@ -70,7 +72,9 @@ class SkillClient:
                  prefix: str | None = None, timeout: float = DEFAULT_TIMEOUT):
         check_timeout(timeout)  # before a session is opened for nothing
         keys = Keys(prefix or key_prefix())
-        session = zenoh.open(zenoh_config(role="client", endpoint=endpoint, path=config))
+        # identity "client": its credentials in a cell (docs/services.md "Cells")
+        session = open_session(zenoh_config(role="client", endpoint=endpoint, path=config,
+                                            identity="client"), identity="client")
         self._transport = Transport(session, keys, timeout)
         self._request = self._transport.request
         self._velocity_keys: dict[str, str] = {}  # skill name -> its velocity key
@@ -190,6 +194,16 @@ class SkillClient:
                             {"width": int(width), "height": int(height)}, timeout=10.0)
         return decode_array(msg["image"], "image").copy()
 
+    def teach(self, *, robot: str = "panda", rate_hz: float = 10.0, task: str = "",
+              clock: str | None = None) -> TeachSession:
+        """Start a teach session: the robot goes compliant (hand guiding) and its measured
+        tool pose is recorded at `rate_hz` (1-100) Hz. See clients/teach.py."""
+        msg = {"rate_hz": float(rate_hz), "task": str(task)}
+        if clock is not None:
+            msg["clock"] = clock
+        reply = self._request(self._robot_key(robot, "teach"), msg, timeout=10.0)
+        return TeachSession(self._transport, robot, reply["teach_id"], float(reply["rate_hz"]))
+
     def _robot_key(self, robot: str, leaf: str) -> str:
         return self.keys.robot(_robot_name(robot), leaf)
 
@@ -200,7 +214,10 @@ class SkillClient:
 
         demos: a list of (positions (T, n), velocities (T, n)) pairs in ambient coordinates
         (for a pose: metres and unit quaternions (x, y, z, w); velocities per second), all
-        ending at one goal. manifold: a spec dict, ``"S2"``, ``"R3xS3"``, ... settings: the
+        ending at one goal; or recordings without velocities: `Demonstration`s from
+        `teach`, (positions, times (T,)) pairs or {positions, rate_hz} maps, which the
+        trainer preprocesses (skills/preprocess.py).
+        manifold: a spec dict, ``"S2"``, ``"R3xS3"``, ... settings: the
         trainer's whitelist (docs/trainer.md), e.g. ``epochs=500, lr=1e-3, subsample=10``.
         Invalid demonstrations or settings raise InvalidRequest with the reason; a full
         queue raises ServiceUnavailable. When the job succeeds the skill servers host the

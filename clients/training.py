@@ -222,8 +222,14 @@ def manifold_spec(manifold) -> dict:
 
 
 def demos_message(demos) -> list[dict]:
-    """The wire form of demonstrations: a list of (positions (T, n), velocities (T, n)) pairs
-    or {positions, velocities} maps. Only the form is checked here; the trainer checks the rest."""
+    """The wire form of demonstrations. Each item is one of:
+
+    - a (positions (T, n), velocities (T, n)) pair, or a {positions, velocities} map;
+    - a recording without velocities: a (positions (T, n), times (T,)) pair, a
+      {positions, times} or {positions, rate_hz} map, or a `clients.teach.Demonstration`.
+      The trainer computes the velocities (skills/preprocess.py, docs/trainer.md).
+
+    Only the form is checked here; the trainer checks the rest."""
     if isinstance(demos, tuple) and len(demos) == 2 and np.ndim(demos[0]) == 2:
         raise InvalidRequest("demos must be a list of (positions, velocities) pairs; "
                              "wrap a single pair in a list")
@@ -231,16 +237,30 @@ def demos_message(demos) -> list[dict]:
         items = list(demos)
     except TypeError:
         raise InvalidRequest("demos must be a list of (positions, velocities) pairs") from None
-    out = []
-    for i, d in enumerate(items):
-        if isinstance(d, dict):
-            d = (d.get("positions"), d.get("velocities"))
+    return [_demo_message(i, d) for i, d in enumerate(items)]
+
+
+def _demo_message(i: int, d) -> dict:
+    if hasattr(d, "poses") and hasattr(d, "times"):  # a recorded Demonstration
+        d = {"positions": d.poses, "times": d.times}
+    if not isinstance(d, dict):
         try:
-            x, v = d
-            x = np.ascontiguousarray(np.asarray(x, dtype=np.float64))
-            v = np.ascontiguousarray(np.asarray(v, dtype=np.float64))
+            x, second = d
         except (TypeError, ValueError):
-            raise InvalidRequest(f"demonstration {i} must be a (positions, velocities) pair "
-                                 "of numeric arrays") from None
-        out.append({"positions": encode_array(x), "velocities": encode_array(v)})
+            raise InvalidRequest(f"demonstration {i} must be a (positions, velocities) or "
+                                 "(positions, times) pair") from None
+        d = {"positions": x, "times" if np.ndim(second) == 1 else "velocities": second}
+    out = {}
+    for name in ("positions", "velocities", "times"):
+        if d.get(name) is not None:
+            try:
+                a = np.ascontiguousarray(np.asarray(d[name], dtype=np.float64))
+            except (TypeError, ValueError):
+                raise InvalidRequest(f"demonstration {i}: {name} must be numeric") from None
+            out[name] = encode_array(a)
+    if d.get("rate_hz") is not None:
+        out["rate_hz"] = float(d["rate_hz"])
+    if "positions" not in out or len(out) < 2:
+        raise InvalidRequest(f"demonstration {i} needs positions and one of velocities, "
+                             "times or rate_hz")
     return out

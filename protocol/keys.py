@@ -14,8 +14,9 @@ DEFAULT_PREFIX = "rsds"
 
 # A name that is safe as one key-expression chunk: no '/', no wildcards, no '$'.
 # The keys under rsds/robot/<id>/ and rsds/robot/<id>/goal/<gid>/ (docs/protocol.md).
-ROBOT_LEAVES = ("state", "execute", "perturb", "reset", "camera")
+ROBOT_LEAVES = ("state", "execute", "perturb", "reset", "camera", "teach", "guide")
 GOAL_LEAVES = ("feedback", "result", "shift", "cancel")
+TEACH_LEAVES = ("stop", "cancel", "result")  # rsds/robot/<id>/teach/<tid>/<leaf>
 
 
 def _leaf(leaf: str, known: tuple[str, ...]) -> str:
@@ -106,6 +107,22 @@ class Keys:
     def goal_any(self, robot: str, leaf: str) -> str:
         return (f"{self.prefix}/robot/{check_name('robot', robot)}/goal/*/"
                 f"{_leaf(leaf, GOAL_LEAVES)}")
+
+    # telemetry (protocol/telemetry.py): one frame a second from each service instance
+    def telemetry(self, service: str, instance: str) -> str:
+        service, instance = check_name("service", service), check_name("instance", instance)
+        return f"{self.prefix}/telemetry/{service}/{instance}"
+
+    def telemetry_any(self) -> str:
+        return f"{self.prefix}/telemetry/*/*"
+
+    def teach(self, robot: str, teach_id: str, leaf: str) -> str:
+        return (f"{self.prefix}/robot/{check_name('robot', robot)}/teach/"
+                f"{check_name('teach', teach_id)}/{_leaf(leaf, TEACH_LEAVES)}")
+
+    def teach_any(self, robot: str, leaf: str) -> str:
+        return (f"{self.prefix}/robot/{check_name('robot', robot)}/teach/*/"
+                f"{_leaf(leaf, TEACH_LEAVES)}")
 
     # liveliness
     def alive(self, service: str, instance: str) -> str:

@@ -4,7 +4,8 @@ compose.yaml is the one description of the stack. Locally each service's ``comma
 this Python environment (a leading ``rsds`` becomes ``python -m apps.cli``), with its
 ``environment``, under a generated supervisord config that restarts crashed services and keeps
 one log per service in ``var/log/``. Start order does not matter: the services wait for their
-peers through Zenoh liveliness.
+peers through Zenoh liveliness. As in Compose, a service with ``profiles`` (the cell's
+``router``) starts only when named: ``rsds up`` alone is the single-host stack.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ class ServiceSpec:
     command: list[str]
     environment: dict[str, str]
     restart: str
+    profiles: tuple[str, ...] = ()
 
 
 class LauncherError(RuntimeError):
@@ -68,8 +70,11 @@ def load_compose(path: Path = DEFAULT_COMPOSE) -> dict[str, ServiceSpec]:
         restart = str(body.get("restart", "no"))
         if restart.split(":")[0] not in _RESTART:
             raise LauncherError(f"service {name!r}: unknown restart policy {restart!r}")
+        profiles = body.get("profiles") or []
+        if not isinstance(profiles, list) or not all(isinstance(p, str) for p in profiles):
+            raise LauncherError(f"service {name!r}: profiles must be a list of names")
         specs[name] = ServiceSpec(name, command, {str(k): str(v) for k, v in env.items()},
-                                  restart.split(":")[0])
+                                  restart.split(":")[0], tuple(profiles))
     return specs
 
 
@@ -116,7 +121,7 @@ class Stack:
 
     def write_config(self, services: list[str] | None = None) -> Path:
         specs = load_compose(self.compose)
-        chosen = services or list(specs)
+        chosen = services or [name for name, spec in specs.items() if not spec.profiles]
         unknown = [s for s in chosen if s not in specs]
         if unknown:
             raise LauncherError(f"unknown service(s) {', '.join(unknown)}; "

@@ -20,6 +20,7 @@ import zenoh
 
 from protocol import ErrorCode, Keys, ProtocolError, encode, error_payload
 from protocol.config import key_prefix, zenoh_config
+from protocol.connect import open_session
 from realtime import MAX_PRIORITY, check_priority, priority_from_env
 
 log = logging.getLogger("rsds")
@@ -151,13 +152,14 @@ class Service:
         self.name = name
         self.keys = Keys(prefix or key_prefix())
         self.instance = instance_id()
-        self._conf = conf if conf is not None else zenoh_config(role="service")
+        # The service's name is its identity in a cell (its credentials, the router's rules).
+        self._conf = conf if conf is not None else zenoh_config(role="service", identity=name)
         self.stop_event = threading.Event()
         self._closers: list[Callable[[], None]] = []
         self.session: zenoh.Session | None = None
 
     def __enter__(self) -> "Service":
-        self.session = zenoh.open(self._conf)
+        self.session = open_session(self._conf, identity=self.name)
         self._token = None
         return self
 

@@ -7,11 +7,13 @@ from .clock import Pacer
 from .execution import Clock, ExecutionStatus, ExecutorOptions, Feedback
 from .executor import Executor
 from .goal import Workspace, validate_goal
+from .guide import GuidePath, GuideSpring, path_through
 from .impedance import Gains
 from .records import Records
 from .reference import Limits, ReferenceStatus
 from .robot import Robot
 from .source import FunctionSource, ThreadedSource, VelocitySource
+from .teach import Recording, TeachGains, TeachMode, TeachPhase
 from .world import HOME_JOINTS, RobotState, Simulation
 
 __all__ = [
@@ -34,4 +36,11 @@ __all__ = [
     "Pacer",
     "validate_goal",
     "HOME_JOINTS",
+    "TeachMode",
+    "TeachGains",
+    "TeachPhase",
+    "GuideSpring",
+    "GuidePath",
+    "Recording",
+    "path_through",
 ]

@@ -92,6 +92,12 @@ class CartesianImpedance:
 
         ref_twist (6,) m/s, rad/s; ref_acceleration (6,) m/s^2, rad/s^2 (None: no feed-forward).
         """
+        return self.limit(self.law(state, ref_position, ref_orientation, ref_twist,
+                                   ref_acceleration))
+
+    def law(self, state: RobotState, ref_position: np.ndarray, ref_orientation: np.ndarray,
+            ref_twist: np.ndarray, ref_acceleration: np.ndarray | None = None) -> np.ndarray:
+        """The torque law (7,) Nm of `command`, before the Panda's rate limit and saturation."""
         e = self._error
         e[:3] = state.tool_position - ref_position
         q = state.tool_orientation
@@ -116,7 +122,10 @@ class CartesianImpedance:
         dq = state.joint_velocities
         posture = g.nullspace_stiffness * (self.home_joints - state.joint_positions) \
             - g.nullspace_damping * dq
-        tau = jt @ wrench + null @ posture + state.bias_torques
+        return jt @ wrench + null @ posture + state.bias_torques
+
+    def limit(self, tau: np.ndarray) -> np.ndarray:
+        """`tau` (7,) Nm rate-limited from the last command and saturated; kept as the last."""
         step = self.max_torque_step
         tau = np.clip(tau, self.torques - step, self.torques + step)
         np.clip(tau, -self.torque_limits, self.torque_limits, out=tau)

@@ -39,6 +39,7 @@ class Robot:
         self.follow_window_m = float(follow_window_m)
         self.follow_window_rad = float(follow_window_rad)
         self.state: RobotState = sim.measure()
+        self.teach = None  # the `sim.teach.TeachMode` while one is on: it owns the ticks then
         self.reset(self.home_joints)
 
     @property
@@ -50,7 +51,11 @@ class Robot:
         return self.reference.limits
 
     def reset(self, joints: np.ndarray | None = None) -> RobotState:
-        """Reset the arm to `joints` (7,) rad (default: home), reference at rest on the tool."""
+        """Reset the arm to `joints` (7,) rad (default: home), reference at rest on the tool.
+
+        Refused in teach mode (leave it first)."""
+        if self.teach is not None:
+            raise RuntimeError("the robot is in teach mode; leave it before a reset")
         self.sim.reset(self.home_joints if joints is None else joints)
         self.state = self.sim.measure()
         self.reference.reset(self.state.tool_position, self.state.tool_orientation)
@@ -62,8 +67,11 @@ class Robot:
 
         Uses the measurement taken at the end of the previous tick (`self.state`), leaves the
         new one in `self.state`. On a Ruckig error the reference stays put for this tick (the
-        robot holds) and the status says why.
+        robot holds) and the status says why. Refused while teach mode is on (the two laws
+        exclude each other).
         """
+        if self.teach is not None:
+            raise RuntimeError("the robot is in teach mode; leave it before executing")
         ref = self.reference
         status = ref.update(target_twist)
         state = self.state

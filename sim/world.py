@@ -30,12 +30,16 @@ __all__ = [
     "HOME_JOINTS",
     "JOINT_TORQUE_LIMITS",
     "JOINT_TORQUE_RATE_LIMIT",
+    "JOINT_POSITION_LIMITS",
     "TOOL_LINK",
 ]
 
 # Franka Panda datasheet values (arm joints 1..7).
 JOINT_TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # Nm
 JOINT_TORQUE_RATE_LIMIT = 1000.0  # Nm/s, per joint
+JOINT_POSITION_LIMITS = np.array([  # rad, (lower, upper) of joints 1..7
+    [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973],
+    [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973]])
 # The libfranka "ready" posture: tool 0.31 m in front of the base, 0.49 m up, pointing down.
 HOME_JOINTS = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])  # rad
 TOOL_LINK = "panda_grasptarget"

@@ -1,7 +1,9 @@
 """One trained model on one LASA skill: how the study trains it and what it measures.
 
+- ``STUDY_METHODS``: the model kinds and ``GEODESIC``, the no-learning reference (RSDS with
+  the identity diffeomorphism, ``geodesic_reference``).
 - ``trained_kind``: which trained model a method uses (Projected EuclideanFlow is the
-  EuclideanFlow model, projected: the paper's appendix F).
+  EuclideanFlow model, projected: the paper's appendix F; the geodesic field none).
 - ``train_model``: ``models.train`` on a skill's training demonstrations, timed.
 - ``as_projected``: the Projected EuclideanFlow view of a trained EuclideanFlow model.
 - ``evaluate_model``: the metrics of docs/metrics.md, and the paths the figures need.
@@ -25,12 +27,18 @@ REPRO_DT = 0.02  # s, Exp-Euler step of the reproductions from the demonstration
 RANDOM_STARTS_PER_DEMO = 3  # figure: black reproductions from random points near each start
 RANDOM_START_RADIUS = 0.05  # rad, geodesic distance of those points from the start
 
+GEODESIC = "geodesic"  # the no-learning reference row of every table
+STUDY_METHODS = (*models.MODEL_KINDS, GEODESIC)
 
-def trained_kind(method: str, *, train_projected: bool = False) -> str:
+
+def trained_kind(method: str, *, train_projected: bool = False) -> str | None:
     """The kind of the trained model that ``method`` evaluates: Projected EuclideanFlow shares
-    the EuclideanFlow model unless it is trained on its own (``train_projected``)."""
-    if method not in models.MODEL_KINDS:
-        raise ValueError(f"unknown method {method!r}; valid methods: {models.MODEL_KINDS}")
+    the EuclideanFlow model unless it is trained on its own (``train_projected``); the
+    geodesic field is not trained (None)."""
+    if method not in STUDY_METHODS:
+        raise ValueError(f"unknown method {method!r}; valid methods: {STUDY_METHODS}")
+    if method == GEODESIC:
+        return None
     if method == "projected_euclidean_flow" and not train_projected:
         return "euclidean_flow"
     return method
@@ -43,6 +51,21 @@ def train_model(skill, settings: models.TrainSettings, *, progress: bool = False
     model = models.train(skill.train_demos, skill.manifold, settings, progress=progress,
                          **overrides)
     return model, time.perf_counter() - start
+
+
+def geodesic_reference(skill):
+    """The geodesic field toward the skill's goal (``models.RSDS.geodesic``: psi = identity,
+    constant magnitude) with the far-field speed and goal radius that training gives RSDS by
+    default: the median demonstrated speed and 5% of the largest distance of a training sample
+    from the goal (``models.training``'s rules for ``speed`` and ``goal_radius`` = None)."""
+    m = skill.manifold
+    speeds = torch.cat([v for _, v in skill.train_demos]).norm(dim=-1)
+    moving = speeds[speeds > 1e-9 * speeds.max().clamp_min(1e-300)]
+    extent = max(m.dist(x, skill.goal.expand_as(x)).max().item() for x, _ in skill.train_demos)
+    model = models.RSDS.geodesic(m, skill.goal, speed=float(moving.median()),
+                                 goal_radius=0.05 * extent, dtype=skill.goal.dtype)
+    model.metadata.update(train_time_s=0.0, loss_history=[float("nan")])
+    return model
 
 
 def as_projected(model):
@@ -68,9 +91,11 @@ def _random_starts(m, starts: torch.Tensor, seed: int) -> torch.Tensor:
 
 
 def evaluate_model(model, skill, *, n_starts: int = 1000, seed: int = 0,
-                   want_paths: bool = False) -> tuple[dict, dict]:
+                   want_paths: bool = False, start_radius: float = 1.0) -> tuple[dict, dict]:
     """Metrics of one trained model on one skill (docs/metrics.md), and, with want_paths,
-    the paths the figures need: reproductions and the stability rollouts."""
+    the paths the figures need: reproductions and the stability rollouts.  ``start_radius``:
+    geodesic radius of the success rate's starts around the goal where the manifold is not
+    compact (SPD; spheres draw uniform starts)."""
     m = skill.manifold
     row: dict = {}
     paths: dict = {}
@@ -92,7 +117,8 @@ def evaluate_model(model, skill, *, n_starts: int = 1000, seed: int = 0,
     vs = torch.cat([v for _, v in skill.train_demos])
     row["velocity_mse_train"] = metrics.velocity_mse(model, xs, vs)
     row["off_manifold"] = max(metrics.max_off_manifold(m, r) for r in repros)
-    stab = metrics.stability(model, n_starts=n_starts, seed=seed, keep_paths=want_paths)
+    stab = metrics.stability(model, n_starts=n_starts, seed=seed, keep_paths=want_paths,
+                             radius=start_radius)
     row["success_rate"] = 100.0 * stab["success_rate"]
     if want_paths:
         paths["repro"] = [r.numpy() for r in repros]

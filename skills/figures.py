@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from models import MODEL_KINDS
-
 METHOD_LABELS = {"rsds": "RSDS", "euclidean_flow": "EuclideanFlow",
-                 "projected_euclidean_flow": "Projected EuclideanFlow"}
+                 "projected_euclidean_flow": "Projected EuclideanFlow",
+                 "geodesic": "Geodesic field (no learning)"}
 METHOD_COLORS = {"rsds": "tab:blue", "euclidean_flow": "tab:orange",
-                 "projected_euclidean_flow": "tab:red"}
+                 "projected_euclidean_flow": "tab:red", "geodesic": "tab:gray"}
+METHODS = tuple(METHOD_LABELS)  # the order of every table and picture
 
 
 def _plt():
@@ -174,15 +174,17 @@ def plot_stability(axes, paths: np.ndarray, success: np.ndarray, *, title: str =
         axes[0].set_title(title, fontsize=10)
 
 
-def plot_metrics(rows: list[dict], path) -> None:
-    """Paper figure 5: success rate, velocity MSE and DTWD per shape and method (dots = seeds)."""
+def plot_metrics(rows: list[dict], path, unit: str = "rad") -> None:
+    """Paper figure 5: success rate, velocity MSE and DTWD per shape and method (dots = seeds);
+    ``unit``: the manifold's distance unit ("" where it has none)."""
     plt = _plt()
     shapes = list(dict.fromkeys(r["shape"] for r in rows))
-    methods = [m for m in MODEL_KINDS if any(r["method"] == m for r in rows)]
+    methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     # (column, axis label, factor); the CSV holds the success rate in percent already
     keys = (("success_rate", "success rate (%)", 1.0),
-            ("velocity_mse", "velocity MSE (rad²/s²)", 1.0), ("dtwd", "DTWD (rad)", 1.0))
+            ("velocity_mse", f"velocity MSE ({unit}²/s²)" if unit else "velocity MSE (1/s²)",
+             1.0), ("dtwd", f"DTWD ({unit})" if unit else "DTWD", 1.0))
     width = 0.8 / max(len(methods), 1)
     for ax, (key, label, factor) in zip(axes, keys, strict=True):
         for j, m in enumerate(methods):
@@ -211,7 +213,7 @@ def write_shape_figures(out: Path, shape: str, seed: int, skill, figure_data: di
 
     ``figure_data``: method -> (model, the paths of ``skills.evaluate.evaluate_model``)."""
     plt = _plt()
-    methods = [m for m in MODEL_KINDS if m in figure_data]
+    methods = [m for m in METHODS if m in figure_data]
     demos = [x.numpy() for x, _ in skill.demos]
     suffix = "" if seed == 0 else f"_s{seed}"
     fig, axes = plt.subplots(1, len(methods), figsize=(4.6 * len(methods), 4.9), squeeze=False)

@@ -95,8 +95,10 @@ def max_off_manifold(manifold, path: torch.Tensor) -> float:
     return float((path - manifold.projx(path)).norm(dim=-1).max())
 
 
-def stability(model, *, n_starts: int = 1000, seed: int = 0, keep_paths: bool = False) -> dict:
-    """The success rate of ``models.success_rate`` (its starts, schedule and criterion).
+def stability(model, *, n_starts: int = 1000, seed: int = 0, keep_paths: bool = False,
+              radius: float = 1.0) -> dict:
+    """The success rate of ``models.success_rate`` (its starts, schedule and criterion;
+    ``radius`` is its start radius: ignored on spheres, the geodesic ball on SPD).
 
     With keep_paths the rollouts are kept for the pictures: then the same starts are integrated
     by ``models.rollout`` with ``models``' default schedule and judged by the same criterion
@@ -104,11 +106,12 @@ def stability(model, *, n_starts: int = 1000, seed: int = 0, keep_paths: bool = 
     check it) and the 1000 rollouts are computed once.  Returns {"success_rate"} and, with
     keep_paths, {"paths" (T, N, n) numpy, "success" (N,) bool numpy}."""
     if not keep_paths:
-        return {"success_rate": float(success_rate(model, n_starts=n_starts, seed=seed))}
+        return {"success_rate": float(success_rate(model, n_starts=n_starts, seed=seed,
+                                                   radius=radius))}
     dt, steps, tol = default_schedule(model)
     g = torch.Generator().manual_seed(seed)
     x0 = model.manifold.random_uniform(n_starts, generator=g, dtype=model.dtype,
-                                       center=model.attractor, radius=1.0)
+                                       center=model.attractor, radius=radius)
     paths = rollout(model, x0, dt, steps)
     ok = converged(model, paths[-1], tol)
     return {"success_rate": float(ok.double().mean()), "paths": paths.numpy(),

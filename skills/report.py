@@ -10,8 +10,7 @@ import csv
 import json
 from pathlib import Path
 
-from models import MODEL_KINDS
-
+from .evaluate import GEODESIC, STUDY_METHODS
 from .figures import METHOD_LABELS
 
 COLUMNS = ["shape", "method", "seed", "success_rate", "dtwd", "dtwd_train", "velocity_mse",
@@ -64,8 +63,8 @@ def _stats(values: list[float]) -> tuple[float, float]:
 
 def _shape_line(shape: str, method: str, sel: list[dict]) -> str:
     sr = [float(r["success_rate"]) for r in sel]
-    d, dt_, mse, tt = ([float(r[k]) for r in sel] for k in
-                       ("dtwd", "dtwd_train", "velocity_mse", "train_time_s"))
+    d, dt_, mse, tt, off = ([float(r[k]) for r in sel] for k in
+                            ("dtwd", "dtwd_train", "velocity_mse", "train_time_s", "off_manifold"))
     md, sd = _stats(d)
     mdt, sdt = _stats(dt_)
     mm, sm = _stats(mse)
@@ -73,42 +72,64 @@ def _shape_line(shape: str, method: str, sel: list[dict]) -> str:
     shared = any(str(r["shared_model"]) == "True" for r in sel)
     return (f"| {shape} | {METHOD_LABELS[method]} | {len(sel)} | "
             f"{_stats(sr)[0]:.2f} ({min(sr):.1f}) | {md:.4f} ± {sd:.4f} | "
-            f"{mdt:.4f} ± {sdt:.4f} | {mm:.4g} ± {sm:.2g} | "
+            f"{mdt:.4f} ± {sdt:.4f} | {mm:.4g} ± {sm:.2g} | {max(off):.3g} | "
             f"{mt:.0f}{' (shared)' if shared else ''} |")
 
 
-def results_table(rows: list[dict]) -> str:
-    """Markdown: one line per shape and method, mean +- std over seeds (min for success)."""
+def _mean_dtwd(rows: list[dict], shape: str, method: str) -> float:
+    sel = [float(r["dtwd"]) for r in rows if r["shape"] == shape and r["method"] == method]
+    return _stats(sel)[0] if sel else float("nan")
+
+
+def _worst_ratio(rows: list[dict], method: str, shapes: list[str]) -> str:
+    """The largest over shapes of mean DTWD(method) / mean DTWD(geodesic field), and where."""
+    ratios = [(_mean_dtwd(rows, s, method) / _mean_dtwd(rows, s, GEODESIC), s) for s in shapes]
+    ratios = [(q, s) for q, s in ratios if q == q]  # shapes with both methods (q not NaN)
+    if not ratios:
+        return "–"
+    q, s = max(ratios)
+    return f"{q:.3f} ({s})"
+
+
+def results_table(rows: list[dict], unit: str = "rad") -> str:
+    """Markdown: one line per shape and method, mean +- std over seeds (min for success, max
+    for the off-manifold distance), then one line per method over every shape.  ``unit``: the
+    manifold's distance unit ("" where it has none)."""
+    u = f" ({unit})" if unit else ""
+    u2 = f" ({unit}²/s²)" if unit else " (1/s²)"
     shapes = list(dict.fromkeys(r["shape"] for r in rows))
-    lines = ["| shape | method | seeds | success rate % (min) | DTWD test (rad) | "
-             "DTWD train (rad) | velocity MSE test (rad²/s²) | train time (s) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [f"| shape | method | seeds | success rate % (min) | DTWD test{u} | "
+             f"DTWD train{u} | velocity MSE test{u2} | off-manifold (max) | train time (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in shapes:
-        for m in MODEL_KINDS:
+        for m in STUDY_METHODS:
             sel = [r for r in rows if r["shape"] == s and r["method"] == m]
             if sel:
                 lines.append(_shape_line(s, m, sel))
     lines.append("")
-    lines.append("| method | models | mean success % | models at 100% | mean DTWD test (rad) |")
-    lines.append("| --- | --- | --- | --- | --- |")
-    for m in MODEL_KINDS:
+    lines.append(f"| method | models | mean success % | models at 100% | mean DTWD test{u} | "
+                 "largest DTWD / geodesic field's (shape) |")
+    lines.append("| --- | --- | --- | --- | --- | --- |")
+    for m in STUDY_METHODS:
         sel = [r for r in rows if r["method"] == m]
         if not sel:
             continue
         sr = [float(r["success_rate"]) for r in sel]
         full = sum(v >= 100.0 for v in sr)
         lines.append(f"| {METHOD_LABELS[m]} | {len(sel)} | {_stats(sr)[0]:.2f} | "
-                     f"{full}/{len(sel)} | {_stats([float(r['dtwd']) for r in sel])[0]:.4f} |")
+                     f"{full}/{len(sel)} | {_stats([float(r['dtwd']) for r in sel])[0]:.4f} | "
+                     f"{_worst_ratio(rows, m, shapes)} |")
     return "\n".join(lines) + "\n"
 
 
 def write_markdown(path: Path, rows: list[dict], *, command: str, settings: dict,
-                   wall_s: float) -> None:
+                   wall_s: float, title: str = "LASA on S²: RSDS vs EuclideanFlow",
+                   unit: str = "rad") -> None:
     """``results.md``: the command, its settings and the settings found in the rows, the table."""
     in_rows = {k: sorted({r[k] for r in rows}) for k in ("epochs", "subsample", "radius")}
-    text = ["# LASA on S²: RSDS vs EuclideanFlow", "",
+    text = [f"# {title}", "",
             f"Command: `{command}`  ", f"Wall time: {wall_s:.0f} s  ",
             f"Settings of the rows: `{json.dumps(in_rows)}`  ",
             f"Settings of this command: `{json.dumps(settings, sort_keys=True)}`", "",
-            results_table(rows)]
+            results_table(rows, unit)]
     path.write_text("\n".join(text))

@@ -178,12 +178,17 @@ def _goal(manifold: str, path: Path, raws: list[np.ndarray]) -> np.ndarray:
 
 def load_rlasa(shape: str, manifold: str = "uq", *, subsample: int = DEFAULT_SUBSAMPLE,
                held_out: int = DEFAULT_HELD_OUT, dtype: torch.dtype = torch.float64,
-               root: Path | str | None = None) -> RLasaSkill:
+               root: Path | str | None = None, unit_goal: bool = False) -> RLasaSkill:
     """One R-LASA shape on ``manifold`` ("uq": S^3, "spd": SPD(2)); see the module docstring.
 
     subsample: keep every k-th of the samples per demonstration (and the last).
     held_out:  index of the demonstration kept out of training, for the test metrics.
     root:      folder with ``uq/`` and ``spd/`` (default: the vendored data).
+    unit_goal: SPD only: divide every matrix by the goal's mean eigenvalue (R-LASA's 100), so
+               that the goal is I.  X -> a X is an isometry of the affine-invariant metric
+               (distances, and so every metric of the study, are unchanged), and near I the
+               ambient (Frobenius) size of a velocity is its Riemannian size, which the
+               models' magnitude and time horizon are measured in (at 100 I it is 100 times).
     """
     _check_manifold(manifold)
     check_subsample(subsample)
@@ -193,6 +198,9 @@ def load_rlasa(shape: str, manifold: str = "uq", *, subsample: int = DEFAULT_SUB
     raws, dts = zip(*(_raw_demo(path, i, d, manifold) for i, d in enumerate(structs)),
                     strict=True)
     goal = _goal(manifold, path, list(raws))
+    if unit_goal and manifold == "spd":
+        scale = 0.5 * (goal[0] + goal[3])
+        raws, goal = [p / scale for p in raws], goal / scale
     m = _manifold(manifold)
     goal_t = torch.as_tensor(goal, dtype=dtype)
     demos, times = [], []

@@ -16,10 +16,11 @@ Exp_C(W) = G expm(G^-1 W G^-T) G^T, Log_C(Z) = G logm(G^-1 Z G^-T) G^T (the same
 C^1/2, which differs from G by a rotation that commutes through expm and logm).
 
 Repeated eigenvalues (the goal of R-LASA is 100 I, every chart starts at W = 0): nothing that
-is differentiated goes through eigenvectors.  Exp uses ``torch.linalg.matrix_exp`` and its
-derivatives the block-triangular identity expm([[A, H], [0, A]]) = [[e^A, Dexp(A)[H]],
-[0, e^A]] (and its 3 x 3 block form for the second derivative), smooth in A everywhere; the
-chart velocity D Log at Exp(A) is Dexp(A)^-1, a small solve on Sym(n).  Log's value uses
+is differentiated goes through eigenvectors.  Exp and its first two derivatives are
+``_expm.py``'s: closed forms for n = 2 (e^A = e^m (cosh r I + sinh(r)/r B)), the
+block-triangular identity expm([[A, H], [0, A]]) = [[e^A, Dexp(A)[H]], [0, e^A]] otherwise,
+smooth in A everywhere; the chart velocity D Log at Exp(A) is Dexp(A)^-1, a small solve on
+Sym(n).  Log's value uses
 ``eigh`` (values are well conditioned); its gradient is the Daleckii-Krein formula with the
 divided differences of log, which use a series when eigenvalues coincide.
 """
@@ -31,6 +32,7 @@ import math
 import torch
 from torch.autograd.function import once_differentiable
 
+from ._expm import d2expm, dexpm, expm
 from .base import Manifold, _check_keys, _spec_int, register
 from .euclidean import safe_norm
 
@@ -72,27 +74,6 @@ def sym_basis(n: int, dtype=torch.float64, device=None) -> torch.Tensor:
             e[i, j] = e[j, i] = math.sqrt(0.5)
             rows.append(e)
     return torch.stack(rows)
-
-
-def _dexpm(a: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-    """Dexp(A)[H] by the 2 x 2 block identity; a broadcasts against h (..., n, n)."""
-    n = h.shape[-1]
-    a, h = torch.broadcast_tensors(a, h)
-    top = torch.cat([a, h], -1)
-    bottom = torch.cat([torch.zeros_like(a), a], -1)
-    return torch.linalg.matrix_exp(torch.cat([top, bottom], -2))[..., :n, n:]
-
-
-def _d2expm(a: torch.Tensor, h1: torch.Tensor, h2: torch.Tensor) -> torch.Tensor:
-    """D^2 exp(A)[H1, H2] for symmetric A, H1, H2: T + T^T with T the (1, 3) block of
-    expm([[A, H1, 0], [0, A, H2], [0, 0, A]]) (T^T is the block with H1, H2 swapped)."""
-    n = h1.shape[-1]
-    a, h1, h2 = torch.broadcast_tensors(a, h1, h2)
-    z = torch.zeros_like(a)
-    big = torch.cat([torch.cat([a, h1, z], -1), torch.cat([z, a, h2], -1),
-                     torch.cat([z, z, a], -1)], -2)
-    t = torch.linalg.matrix_exp(big)[..., :n, 2 * n:]
-    return t + t.transpose(-1, -2)
 
 
 def _atanhc(t: torch.Tensor) -> torch.Tensor:
@@ -179,7 +160,7 @@ class SPD(Manifold):
         """Y with Dexp(A)[Y] = H (Y, H symmetric): the m x m matrix of Dexp(A) on Sym(n) in
         the Frobenius-orthonormal basis, then one solve; returns (Y, that matrix)."""
         basis = self._basis(a)
-        cols = _dexpm(a.unsqueeze(-3), basis)  # (..., m, n, n): Dexp(A)[B_b]
+        cols = dexpm(a.unsqueeze(-3), basis)  # (..., m, n, n): Dexp(A)[B_b]
         mat = self._coeffs(cols).transpose(-1, -2)  # [a, b] = <B_a, Dexp(A)[B_b]>
         y = torch.linalg.solve(mat, self._coeffs(h).unsqueeze(-1)).squeeze(-1)
         return self._from_coeffs(y), mat
@@ -241,7 +222,7 @@ class SPD(Manifold):
         d = torch.randn(n, self.dim, generator=generator, dtype=dtype)
         d = d / d.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(dtype).tiny)
         r = radius * torch.rand(n, 1, generator=generator, dtype=dtype) ** (1.0 / self.dim)
-        w = torch.linalg.matrix_exp(self._from_coeffs(r * d))  # Exp_I, then move to center
+        w = expm(self._from_coeffs(r * d))  # Exp_I, then move to center
         if center is None:
             return _flat(_sym(w))
         g, _ = self._factor(center.to(dtype))
@@ -300,12 +281,12 @@ class SPD(Manifold):
 
     def chart_map_jvp(self, c, w, dc, dw):
         g, gi, a = self._chart(c, w)
-        e = _sym(torch.linalg.matrix_exp(a))
+        e = _sym(expm(a))
         z = _flat(_sym(_cong(g, e)))
         if dc is None and dw is None:
             return z, None, (g, gi, a)
         lo, da = self._frame_parts(gi, a, dc, dw)
-        inner = _dexpm(a.unsqueeze(-3), da)  # Z = G e^A G^T: dZ = G (L e^A + e^A L^T + dE) G^T
+        inner = dexpm(a.unsqueeze(-3), da)  # Z = G e^A G^T: dZ = G (L e^A + e^A L^T + dE) G^T
         if lo is not None:
             le = lo @ e.unsqueeze(-3)
             inner = inner + le + le.transpose(-1, -2)
@@ -330,7 +311,7 @@ class SPD(Manifold):
             lh = lo @ h.unsqueeze(-3)
             rhs = rhs - lh - lh.transpose(-1, -2)
         if da is not None:
-            rhs = rhs - _d2expm(a.unsqueeze(-3), _sym(da), y.unsqueeze(-3))
+            rhs = rhs - d2expm(a.unsqueeze(-3), _sym(da), y.unsqueeze(-3))
         dy = torch.linalg.solve(mat.unsqueeze(-3), self._coeffs(rhs).unsqueeze(-1))
         inner = self._from_coeffs(dy.squeeze(-1))
         if lo is not None:

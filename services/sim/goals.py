@@ -86,7 +86,7 @@ class Goals:
 
     def __init__(self, service: Service, robot: sim.Robot, pacer: sim.Pacer,
                  call: Callable, *, robot_id: str, clock: sim.Clock, query_period: float,
-                 pipeline: bool) -> None:
+                 pipeline: bool, meter=None) -> None:
         self.service = service
         self.keys = service.keys
         self.robot = robot
@@ -96,6 +96,8 @@ class Goals:
         self.clock = clock
         self.query_period = query_period
         self.pipeline = pipeline
+        self.meter = meter  # services.telemetry.LoopMeter of the velocity answers, or None
+        self.busy: Callable[[], str | None] | None = None  # why not now (teach mode), or None
         self._goals: dict[str, Goal] = {}  # every goal of this run, for result queries
         self._active: Goal | None = None
 
@@ -128,9 +130,12 @@ class Goals:
             pipeline=self.pipeline,
         )
         gid = uuid.uuid4().hex[:12]
-        source = RemoteVelocitySource(self.service.session, self.keys, skill)
+        source = RemoteVelocitySource(self.service.session, self.keys, skill, meter=self.meter)
 
         def start() -> None:
+            why = self.busy() if self.busy is not None else None
+            if why:
+                raise ProtocolError(ErrorCode.INVALID_ARGUMENT, why)
             executor = sim.Executor(self.robot, source, goal, attractor, options=options,
                                     pacer=self.pacer)
             self.stop(preempted_by=gid)

@@ -9,6 +9,8 @@ tick with a Zenoh callback and a condition variable).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import zenoh
 
@@ -18,11 +20,13 @@ from protocol import Keys, decode, decode_array, encode_with_array, parse_error
 class RemoteVelocitySource:
     """Velocities of one skill from whichever skill server answers. One thread uses it."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, skill: str, *, timeout: float = 0.5):
+    def __init__(self, session: zenoh.Session, keys: Keys, skill: str, *, timeout: float = 0.5,
+                 meter=None):
         self._session = session
+        self._meter = meter  # services.telemetry.LoopMeter, or None: telemetry off
         self._key = keys.velocity(skill)
         self._timeout = timeout
-        self._pending: list = []  # reply channels of the queries in flight, oldest first
+        self._pending: list = []  # (reply channel, sent at) of the queries in flight, oldest first
         self.model_version: int | None = None
         self.last_error: str | None = None
         self.queries = 0
@@ -30,7 +34,8 @@ class RemoteVelocitySource:
     def submit(self, x: np.ndarray) -> None:
         payload = encode_with_array({}, "x", np.ascontiguousarray(x, dtype=np.float64)[None, :])
         self.queries += 1
-        self._pending.append(self._session.get(self._key, payload=payload, timeout=self._timeout))
+        self._pending.append((self._session.get(self._key, payload=payload, timeout=self._timeout),
+                              time.perf_counter()))
         # a query that old is superseded anyway; Zenoh ends it at its timeout
         del self._pending[:-4]
 
@@ -46,16 +51,20 @@ class RemoteVelocitySource:
         return None
 
     def _take(self, i: int, block: bool) -> np.ndarray | None:
-        channel = self._pending[i]
+        channel, sent = self._pending[i]
         try:
             reply = channel.recv() if block else channel.try_recv()
         except zenoh.ZError:  # the query ended without (another) reply
             del self._pending[i]
+            if self._meter is not None:
+                self._meter.lost += 1
             return None
         if reply is None:
             return None
         answer = self._read(reply)
         if answer is not None:
+            if self._meter is not None:  # stale: a newer query was already on its way
+                self._meter.answer(time.perf_counter() - sent, i < len(self._pending) - 1)
             del self._pending[: i + 1]  # this query and every older one are settled
         return answer
 

@@ -19,6 +19,7 @@ Keys (see docs/protocol.md), robot id default ``panda``:
   robot/<id>/perturb       {force, torque, duration}  world frame, N, Nm, s
   robot/<id>/reset         {joints?}  home posture or the given joints (rad); cancels a goal
   robot/<id>/camera        {width?, height?}  -> {image: (H, W, 3) uint8}
+  robot/<id>/teach, guide, teach/<t>/{stop,cancel,result}  hand guiding (teach.py)
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ from protocol.messages import get_float
 from realtime import set_realtime_priority
 from services.runtime import Service, add_realtime_argument, payload_of, running, setup_logging
 from services.sim.goals import Goals, get_vector
+from services.sim.teach import Teaching
+from services.telemetry import LoopMeter, start_publisher, telemetry_enabled
 
 SERVICE = "sim"
 STATE_PERIOD = 0.01  # s: state at 100 Hz
@@ -55,8 +58,14 @@ class SimService:
         # one schedule across idle holding and executions
         self.pacer = sim.Pacer(self.sim.time_step)
         self._commands: queue.Queue = queue.Queue()
+        self.meter = LoopMeter() if telemetry_enabled() else None  # services/telemetry.py
         self.goals = Goals(service, self.robot, self.pacer, self._call, robot_id=robot_id,
-                           clock=clock, query_period=query_period, pipeline=pipeline)
+                           clock=clock, query_period=query_period, pipeline=pipeline,
+                           meter=self.meter)
+        # teach and record (services/sim/teach.py); teach mode and executions exclude each other
+        self.teaching = Teaching(service, self.robot, self.pacer, self._call, robot_id=robot_id,
+                                 clock=clock, running_goal=lambda: self.goals.running)
+        self.goals.busy = self.teaching.busy
         self._state_msg: dict = {}
         k = self.keys
         self._state_pub = service.session.declare_publisher(k.robot(robot_id, "state"))
@@ -69,6 +78,21 @@ class SimService:
         service.serve(k.robot(robot_id, "perturb"), self._perturb)
         service.serve(k.robot(robot_id, "reset"), self._reset)
         service.serve(k.robot(robot_id, "camera"), self._camera)
+        if self.meter is not None:
+            start_publisher(service, self._telemetry)
+
+    def _telemetry(self, period_s: float) -> dict:
+        """The control loop's telemetry fields (the publisher's thread)."""
+        goal = self.goals.running
+        execution = None
+        if goal is not None:
+            fb = goal.executor.feedback()
+            execution = {"goal_id": goal.gid, "skill": goal.skill, "status": fb.status.value,
+                         "position_error": fb.position_error,
+                         "orientation_error": fb.orientation_error,
+                         "model_version": goal.source.model_version}
+        return {"robot": self.robot_id, **self.meter.frame(self.pacer.overruns, period_s),
+                "execution": execution}
 
     # -- commands into the control thread -----------------------------------------------------
     def _call(self, fn, timeout: float = 10.0):
@@ -109,6 +133,7 @@ class SimService:
 
         def reset():
             self.goals.stop()
+            self.teaching.end()
             self.robot.reset(joints)
             return self._make_state()
 
@@ -134,13 +159,17 @@ class SimService:
             "joint_velocities": s.joint_velocities.tolist(),
             "goal_id": goal.gid if goal else None,
             "wrench_active": self.sim.wrench_active,
+            "stamp": time.time(),  # Unix time it was taken: a viewer's latency (docs/protocol.md)
         }
 
     def run(self, stop: threading.Event) -> None:
         last_state = 0.0
+        meter = self.meter
         while not stop.is_set():
             self._drain()
-            if not self.goals.step():
+            if meter is not None:
+                meter.ticks += 1
+            if not self.goals.step() and not self.teaching.step():
                 # hold where the reference is (braking within limits), in real time
                 self.robot.tick()
                 self.pacer.wait()

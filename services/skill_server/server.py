@@ -21,6 +21,7 @@ import logging
 import os
 import queue
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ import torch
 import zenoh
 
 import models
-from protocol import ProtocolError, decode, decode_array, encode_array
+from protocol import ErrorCode, ProtocolError, decode, decode_array, encode_array
 from protocol.keys import check_name
 from realtime import normal_priority, set_realtime_priority
 from services.runtime import (
@@ -42,6 +43,7 @@ from services.runtime import (
     setup_logging,
 )
 from services.skill_server.registry import SkillRegistry, builtin_skills, name_and_version
+from services.telemetry import SkillMeters, start_publisher, telemetry_enabled
 
 log = logging.getLogger("rsds.skill_server")
 
@@ -62,6 +64,7 @@ class SkillServer:
         self.registry = registry
         keys = service.keys
         self._models: queue.Queue[tuple[str, object] | None] = queue.Queue(maxsize=16)
+        self.meters = SkillMeters() if telemetry_enabled() else None  # services/telemetry.py
         self._velocity_worker = _VelocityWorker(self, service.session, keys.velocity_any())
         service.on_close(self._velocity_worker.close)
         service.serve(keys.info_any(), self._info)
@@ -77,6 +80,12 @@ class SkillServer:
                                                       history=True) for s in STORE_SERVICES]
         for sub in self._stores:
             service.on_close(sub.undeclare)
+        if self.meters is not None:
+            start_publisher(service, self._telemetry)
+
+    def _telemetry(self, period_s: float) -> dict:
+        hosted = {s.name: s.version for s in self.registry.all()}
+        return self.meters.frame(hosted, period_s)
 
     # -- queries -------------------------------------------------------------------------
     def parse_velocity(self, query: zenoh.Query):
@@ -202,6 +211,7 @@ class _VelocityWorker(QueryWorker):
 
     def __init__(self, server: "SkillServer", session: zenoh.Session, key: str):
         self._server = server
+        self._meters = server.meters  # None: telemetry off
         super().__init__(session, key, None, name="velocity")
 
     def _run(self) -> None:
@@ -218,47 +228,67 @@ class _VelocityWorker(QueryWorker):
             self._answer(queries)
 
     def _answer(self, queries: list) -> None:
+        received = time.perf_counter()  # the round trip as the server sees it starts here
         groups: dict[int, tuple] = {}  # id(hosted skill) -> (skill, [(query, decoded states)])
         for query in queries:
             try:
                 skill, x = self._server.parse_velocity(query)
             except Exception as exc:  # a bad request or a bug must not kill the worker
-                finish(query, error=error_of(exc, query))
+                self._fail(None, query, exc)
                 continue
             groups.setdefault(id(skill), (skill, []))[1].append((query, x))
         for skill, items in groups.values():
             if len(items) == 1:  # the usual case, one robot's query at a time: the hot path
                 query, x = items[0]
+                start = time.perf_counter()
                 try:
                     payload = skill.reply(x)
                 except Exception as exc:
-                    finish(query, error=error_of(exc, query))
+                    self._fail(skill.name, query, exc)
                     continue
+                computed = time.perf_counter()
                 finish(query, payload=payload)
+                if self._meters is not None:
+                    self._meters.skill(skill.name).record(
+                        x.shape[0] if x.ndim == 2 else 1, computed - start,
+                        time.perf_counter() - received)
             else:
-                self._answer_together(skill, items)
+                self._answer_together(skill, items, received)
 
-    @staticmethod
-    def _answer_together(skill, items: list) -> None:
+    def _fail(self, skill: str | None, query, exc: Exception) -> None:
+        error = error_of(exc, query)
+        finish(query, error=error)
+        if self._meters is not None:
+            if skill is None:  # counted under the skill only if the key names a hosted one
+                name = self._server.service.keys.name_at(str(query.key_expr), 1)
+                skill = name if self._server.registry.version(name) is not None else None
+            self._meters.error(skill, ErrorCode(error[0]).value)
+
+    def _answer_together(self, skill, items: list, received: float) -> None:
         """Queries for one skill that queued up: each checked on its own, one model call."""
         checked = []
         for query, x in items:
             try:
                 checked.append((query, skill.check_states(x)))
             except Exception as exc:
-                finish(query, error=error_of(exc, query))
+                self._fail(skill.name, query, exc)
         if not checked:
             return
+        started = time.perf_counter()
         try:
             xdot = skill.velocity(np.concatenate([x for _, x in checked]))
         except Exception as exc:
             for query, _ in checked:
-                finish(query, error=error_of(exc, query))
+                self._fail(skill.name, query, exc)
             return
+        compute = (time.perf_counter() - started) / len(checked)  # the call's share of each
         start = 0
         for query, x in checked:
             finish(query, payload=skill.encode_reply(xdot[start:start + len(x)]))
             start += len(x)
+            if self._meters is not None:
+                self._meters.skill(skill.name).record(len(x), compute,
+                                                      time.perf_counter() - received)
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="rsds serve skill-server",

@@ -116,6 +116,15 @@ class JobBoard:
     def get(self, job_id: str) -> Job | None:
         return self._jobs.get(job_id)
 
+    def telemetry(self) -> dict:
+        """The queue and the running jobs, for the trainer's telemetry frame."""
+        with self.cond:
+            queued = [{"job": j.id, "skill": j.skill} for j in self._queue]
+            running = [{"job": j.id, "skill": j.skill, "epoch": j.epoch, "epochs": j.epochs,
+                        "loss": j.loss, "eta_s": j.eta_s} for j in self._jobs.values()
+                       if j.status == J.RUNNING]
+        return {"queued": queued, "running": running, "queue_size": self.queue_size}
+
     # -- state changes ----------------------------------------------------------------------
     def update(self, job: Job, **changes) -> None:
         """Set fields of a running job and record the change."""

@@ -6,9 +6,15 @@ Layout (every entry a plain numeric or unicode array; ``allow_pickle=False`` on 
                     e.g. '{"type": "sphere", "dim": 2}'
     positions_<i>   (T_i, n) float: the i-th demonstration's states, ambient coordinates
     velocities_<i>  (T_i, n) float: its velocities (tangent vectors, units per second)
+    times_<i>       (T_i,) float: or, for a recording without velocities, its sample times
+                    in s (the trainer computes the velocities, skills/preprocess.py)
     dt              optional 0-d float: the sampling period in s (informative)
+    metadata        optional 0-d unicode array: JSON, e.g. {"robot": "panda", "rate_hz": 10,
+                    "task": "grasp", "recorded": "2026-12-16T10:40:00+00:00"}
 
-i runs 0, 1, 2, ... without gaps. Only numpy is needed to read or write it.
+i runs 0, 1, 2, ... without gaps; each demonstration has velocities_<i> or times_<i>. Only
+numpy is needed to read or write it. A demonstration is a (positions, velocities) pair, or
+a (positions, times) pair for a recording (told apart by the second array being 1-D).
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-_ENTRY = re.compile(r"^(positions|velocities)_(\d+)$")
+_ENTRY = re.compile(r"^(positions|velocities|times)_(\d+)$")
 MAX_DEMOS = 1000
 
 
@@ -29,17 +35,22 @@ class DemoFileError(ValueError):
     """A demonstration file that does not follow the format; the message says where."""
 
 
-def save_demos(path: str | os.PathLike, manifold: dict, demos, *, dt: float | None = None) -> Path:
-    """Write ``demos`` (a list of (positions (T, n), velocities (T, n)) pairs) on ``manifold``
-    (a spec dict) to ``path`` (an ``.npz`` file). Returns the path."""
+def save_demos(path: str | os.PathLike, manifold: dict, demos, *, dt: float | None = None,
+               metadata: dict | None = None) -> Path:
+    """Write ``demos`` (a list of (positions (T, n), velocities (T, n)) or (positions,
+    times (T,)) pairs) on ``manifold`` (a spec dict) to ``path`` (an ``.npz`` file), with
+    optional JSON ``metadata``. Returns the path."""
     if not isinstance(manifold, dict):
         raise DemoFileError(f"manifold must be a spec dict, got {type(manifold).__name__}")
     arrays: dict[str, np.ndarray] = {"manifold": np.array(json.dumps(manifold))}
     for i, (x, v) in enumerate(demos):
         arrays[f"positions_{i}"] = np.asarray(x, dtype=np.float64)
-        arrays[f"velocities_{i}"] = np.asarray(v, dtype=np.float64)
+        second = np.asarray(v, dtype=np.float64)
+        arrays[f"{'times' if second.ndim == 1 else 'velocities'}_{i}"] = second
     if dt is not None:
         arrays["dt"] = np.array(float(dt))
+    if metadata is not None:
+        arrays["metadata"] = np.array(json.dumps(metadata))
     path = Path(path)
     with open(path, "wb") as f:  # a file object, so numpy does not append '.npz' to the name
         np.savez(f, **arrays)
@@ -83,16 +94,22 @@ def _read(archive, path: Path):
         raise DemoFileError(f"{path}: 'manifold' is not valid JSON ({exc})") from None
     if not isinstance(manifold, dict):
         raise DemoFileError(f"{path}: 'manifold' must be a JSON object")
-    indices: dict[str, set[int]] = {"positions": set(), "velocities": set()}
-    for name in names - {"manifold", "dt"}:
+    indices: dict[str, set[int]] = {"positions": set(), "velocities": set(), "times": set()}
+    for name in names - {"manifold", "dt", "metadata"}:
         match = _ENTRY.match(name)
         if not match:
             raise DemoFileError(f"{path}: unexpected entry {name!r}; "
-                                "expected positions_<i>, velocities_<i>")
+                                "expected positions_<i>, velocities_<i> or times_<i>")
         indices[match.group(1)].add(int(match.group(2)))
-    if indices["positions"] != indices["velocities"]:
-        odd = sorted(indices["positions"] ^ indices["velocities"])
-        raise DemoFileError(f"{path}: demonstrations {odd} lack their positions or velocities")
+    both = indices["velocities"] & indices["times"]
+    if both:
+        raise DemoFileError(f"{path}: demonstrations {sorted(both)} have both velocities and "
+                            "times; keep one")
+    seconds = indices["velocities"] | indices["times"]
+    if indices["positions"] != seconds:
+        odd = sorted(indices["positions"] ^ seconds)
+        raise DemoFileError(f"{path}: demonstrations {odd} lack their positions or their "
+                            "velocities (or times)")
     count = len(indices["positions"])
     if indices["positions"] != set(range(count)):
         raise DemoFileError(f"{path}: demonstrations must be numbered 0..{count - 1} without gaps")
@@ -100,9 +117,27 @@ def _read(archive, path: Path):
         raise DemoFileError(f"{path}: {count} demonstrations exceed the limit of {MAX_DEMOS}")
     demos = []
     for i in range(count):
-        x, v = archive[f"positions_{i}"], archive[f"velocities_{i}"]
-        for name, a in ((f"positions_{i}", x), (f"velocities_{i}", v)):
+        second = f"velocities_{i}" if i in indices["velocities"] else f"times_{i}"
+        x, v = archive[f"positions_{i}"], archive[second]
+        for name, a in ((f"positions_{i}", x), (second, v)):
             if a.dtype.kind != "f":
                 raise DemoFileError(f"{path}: {name} must be a float array, got {a.dtype}")
         demos.append((x.astype(np.float64), v.astype(np.float64)))
     return manifold, demos
+
+
+def read_metadata(path: str | os.PathLike) -> dict:
+    """The file's ``metadata`` entry (robot, rate, task, time), {} if it has none."""
+    with np.load(Path(path), allow_pickle=False) as archive:
+        if "metadata" not in archive.files:
+            return {}
+        raw = archive["metadata"]
+        if raw.dtype.kind != "U" or raw.ndim != 0:
+            raise DemoFileError(f"{path}: 'metadata' must be a 0-d unicode array holding JSON")
+        try:
+            meta = json.loads(str(raw))
+        except json.JSONDecodeError as exc:
+            raise DemoFileError(f"{path}: 'metadata' is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise DemoFileError(f"{path}: 'metadata' must be a JSON object")
+    return meta

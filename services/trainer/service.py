@@ -38,6 +38,7 @@ import zenoh
 from protocol import ErrorCode, ProtocolError, decode
 from services.model_store import ModelStore
 from services.runtime import Service, payload_of, running, setup_logging
+from services.telemetry import start_publisher
 from services.trainer import jobs as J
 from services.trainer.board import Job, JobBoard
 from services.trainer.events import apply_event, parse_event
@@ -74,6 +75,7 @@ class Trainer:
         for t in self._runners:
             t.start()
         service.on_close(self.board.shutdown)
+        start_publisher(service, lambda period_s: self.board.telemetry())
 
     # -- queries ------------------------------------------------------------------------
     def _submit(self, query: zenoh.Query) -> dict:

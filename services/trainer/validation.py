@@ -6,6 +6,7 @@ only what is about jobs: the wire form, limits on a job's size, and the settings
 success-rate check. Every refusal is a ProtocolError(INVALID_ARGUMENT) with one sentence naming
 the field, the demonstration and, where it helps, the sample. Accepted demonstrations are
 returned projected onto the manifold (points) and its tangent spaces (velocities).
+Recordings without velocities (times or a rate) are preprocessed first (`with_velocities`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import models
 from models.manifolds import Manifold, manifold_from_spec
 from protocol import ErrorCode, ProtocolError, decode_array
 from protocol.keys import check_name
+from skills.preprocess import preprocess
 
 MAX_DEMOS = 1000
 MAX_SAMPLES = 500_000  # over all demonstrations
@@ -70,8 +72,31 @@ def check_submission(msg: dict) -> Submission:
     skill = check_skill(msg["skill"])
     settings = check_settings(msg.get("settings"))
     manifold = check_manifold(msg["manifold"])
-    demos = check_demos(decode_demos(msg["demos"]), manifold, settings["goal_tolerance"])
+    demos = check_demos(with_velocities(decode_demos(msg["demos"]), manifold), manifold,
+                        settings["goal_tolerance"])
     return Submission(skill, manifold, demos, settings)
+
+
+def with_velocities(demos: list, manifold: Manifold) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Demonstrations as (positions, velocities): recordings (positions with times, or with
+    a rate, no velocities) go through the one preprocessing pipeline, skills/preprocess.py."""
+    recorded = [d for d in demos if isinstance(d, Recorded)]
+    if not recorded:
+        return demos
+    if len(recorded) != len(demos):
+        raise _invalid("demos: give velocities for every demonstration or for none "
+                       "(recordings with times or rate_hz are preprocessed together)")
+    try:
+        return preprocess([(d.times, d.positions) for d in recorded], manifold.spec())
+    except ValueError as exc:
+        raise _invalid(str(exc)) from None
+
+
+class Recorded(NamedTuple):
+    """A demonstration without velocities: positions (T, n) at times (T,) s."""
+
+    positions: np.ndarray
+    times: np.ndarray
 
 
 # -- settings ---------------------------------------------------------------------------------
@@ -137,11 +162,22 @@ def decode_demos(raw: Any) -> list[tuple[np.ndarray, np.ndarray]]:
                             "demos must be a list of {positions, velocities} maps")
     demos = []
     for i, d in enumerate(raw):
-        if not isinstance(d, dict) or "positions" not in d or "velocities" not in d:
+        if not isinstance(d, dict) or "positions" not in d or not (
+                "velocities" in d or "times" in d or "rate_hz" in d):
             raise ProtocolError(ErrorCode.MALFORMED,
-                                f"demonstration {i} must be a map with positions and velocities")
-        demos.append((decode_array(d["positions"], f"demos[{i}].positions"),
-                      decode_array(d["velocities"], f"demos[{i}].velocities")))
+                                f"demonstration {i} must be a map with positions and one of "
+                                "velocities, times or rate_hz")
+        x = decode_array(d["positions"], f"demos[{i}].positions")
+        if "velocities" in d:
+            demos.append((x, decode_array(d["velocities"], f"demos[{i}].velocities")))
+        elif "times" in d:
+            demos.append(Recorded(x, decode_array(d["times"], f"demos[{i}].times")))
+        else:
+            rate = d["rate_hz"]
+            if isinstance(rate, bool) or not isinstance(rate, (int, float)) \
+                    or not (math.isfinite(rate) and 0 < rate <= 10_000):
+                raise _invalid(f"demos[{i}].rate_hz must be a number in (0, 10000] Hz")
+            demos.append(Recorded(x, np.arange(len(x)) / float(rate)))
     return demos
 
 

@@ -257,3 +257,30 @@ def test_model_file_round_trip_on_spd(tmp_path):
         for other in (load_model(path), model_from_bytes(model_to_bytes(model))):
             assert other.manifold == SPD(2) and other.metadata == model.metadata
             assert torch.equal(other.velocity(x), want)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-9, 1e-3, 0.0999, 0.1001, 0.3, 1.0, 2.5])
+def test_closed_form_2x2_exp_matches_block_matrix_exp(scale):
+    """SPD(2)'s closed-form e^A, Dexp, D^2exp (models/manifolds/_expm.py) against
+    torch.linalg.matrix_exp of the block-triangular matrices, on both sides of the series
+    threshold s = r^2 = 1e-2 and at B = 0 exactly (A = m I, R-LASA's goal)."""
+    from models.manifolds._expm import d2expm, dexpm, expm
+
+    gen = _gen(int(scale * 1e4))
+
+    def sym(k):
+        a = torch.randn(k, 2, 2, generator=gen, dtype=torch.float64)
+        return 0.5 * (a + a.transpose(-1, -2))
+
+    eye = torch.eye(2, dtype=torch.float64)
+    a = scale * sym(40) + torch.randn(40, 1, 1, generator=gen, dtype=torch.float64) * eye
+    h1, h2 = sym(40), sym(40)
+    z = torch.zeros_like(a)
+    d1 = torch.linalg.matrix_exp(torch.cat([torch.cat([a, h1], -1), torch.cat([z, a], -1)], -2))
+    big = torch.cat([torch.cat([a, h1, z], -1), torch.cat([z, a, h2], -1),
+                     torch.cat([z, z, a], -1)], -2)
+    t = torch.linalg.matrix_exp(big)[..., :2, 4:]
+    scale_ref = torch.linalg.matrix_exp(a).abs().amax((-1, -2), keepdim=True)
+    for got, want in ((expm(a), torch.linalg.matrix_exp(a)), (dexpm(a, h1), d1[..., :2, 2:]),
+                      (d2expm(a, h1, h2), t + t.transpose(-1, -2))):
+        assert ((got - want).abs() / scale_ref).max() < 1e-13

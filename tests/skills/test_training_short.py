@@ -16,10 +16,11 @@ import torch
 
 from models import MODEL_KINDS, TrainSettings
 from skills import metrics
+from skills.evaluate import STUDY_METHODS
 from skills.figures import METHOD_LABELS
 from skills.lasa import PAPER_SHAPES, load_shape
 from skills.report import read_rows
-from skills.study import LasaStudy, run
+from skills.study import Study, run
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -60,8 +61,8 @@ METRICS = ("success_rate", "dtwd", "dtwd_train", "velocity_mse", "velocity_mse_t
            "off_manifold", "final_loss")
 
 
-def tiny_study(out: Path) -> LasaStudy:
-    return LasaStudy(out=out, shapes=("GShape",), seeds=1, subsample=50, n_starts=40,
+def tiny_study(out: Path) -> Study:
+    return Study(out=out, shapes=("GShape",), seeds=1, subsample=50, n_starts=40,
                      methods=("euclidean_flow", "projected_euclidean_flow"),
                      training=TrainSettings(epochs=3, lr_decay_epoch=1, samples_per_demo=None))
 
@@ -210,22 +211,22 @@ def test_bad_arguments_give_a_clear_error(argv, message):
 ])
 def test_a_bad_study_says_why(kwargs, message, tmp_path):
     with pytest.raises(ValueError) as exc:
-        LasaStudy(out=tmp_path, **kwargs)
+        Study(out=tmp_path, **kwargs)
     assert message in str(exc.value)
     if "valid shapes" in message:
         assert "GShape" in str(exc.value) and "Sshape" in str(exc.value)
 
 
 def test_defaults_follow_the_paper(tmp_path):
-    study = LasaStudy(out=tmp_path)
+    study = Study(out=tmp_path)
     assert study.shapes == ("PShape", "GShape", "WShape", "Multi_Models_1", "Sharpc", "Spoon",
                             "Sshape")
     t = study.training
     assert (t.epochs, t.lr, t.lr_decay_epoch, study.seeds) == (2000, 1e-3, 1000, 3)
-    assert study.n_starts == 1000 and study.methods == MODEL_KINDS
+    assert study.n_starts == 1000 and study.methods == STUDY_METHODS
     # the study's work crosses into worker processes as plain data, and comes back equal
-    assert LasaStudy.from_dict(json.loads(json.dumps(study.to_dict()))) == study
+    assert Study.from_dict(json.loads(json.dumps(study.to_dict()))) == study
 
 
 def test_every_method_has_a_label():
-    assert set(METHOD_LABELS) == set(MODEL_KINDS)
+    assert set(METHOD_LABELS) == set(STUDY_METHODS) == {*MODEL_KINDS, "geodesic"}

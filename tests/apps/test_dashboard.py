@@ -1,0 +1,147 @@
+"""`rsds dashboard` in a real browser: headless Chromium (the distribution's package) driven by
+Playwright, against a real skill server and simulator on a private port, the dashboard a
+subprocess. Everything is done through the page (its buttons and fields) and checked in the
+page's own status and, independently, from a client of the cell."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import time
+
+import numpy as np
+import pytest
+
+from services.launcher import free_port
+from tests.conftest import REPO, wait_until
+
+CHROMIUM = "/usr/bin/chromium"  # Debian's chromium package (make test-deps / .ci/run install it)
+CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+OUT = REPO / "out" / "dashboard"
+START_TIMEOUT = 120  # s: torch, PyBullet and viser import on a shared 2-core machine
+GOAL_ATOL = 1e-6  # m: a shifted goal arrives as sent
+FAR, SHIFTED, OUTSIDE = "0.35 -0.3 0.45", "0.45 0.25 0.35", "1.5 0 0.3"
+
+# Collected in the page: (Date.now() ms, the shown state's stamp in s) at each status change.
+TIMING_JS = """() => {
+  window.__rsds = [];
+  let last = null;
+  new MutationObserver(() => {
+    const el = document.getElementById('rsds-status');
+    const stamp = el && el.dataset.stamp;
+    if (stamp && stamp !== last) { last = stamp; window.__rsds.push([Date.now(), +stamp]); }
+  }).observe(document.body, {subtree: true, childList: true, attributes: true,
+                             characterData: true});
+}"""
+
+
+def _start_dashboard(processes, port: int):
+    proc = processes.start("dashboard", "--port", str(port), name="dashboard")
+    wait_until(lambda: f":{port} " in proc.log_path.read_text() or proc.poll() is not None,
+               START_TIMEOUT, 0.2, "the dashboard's address line")
+    assert proc.poll() is None, proc.log_path.read_text()[-3000:]
+    return proc
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / 100.0  # utime + stime, clock ticks of 10 ms
+
+
+def _status(page) -> dict:
+    return page.eval_on_selector("#rsds-status", "el => ({...el.dataset, text: el.innerText})")
+
+
+def _wait_status(page, predicate, timeout: float, what: str) -> dict:
+    return wait_until(lambda: (lambda s: s if predicate(s) else None)(_status(page)), timeout,
+                      0.1, what)
+
+
+def _move_goal(page, text: str) -> str:
+    page.get_by_label("Goal xyz (m)").fill(text)
+    before = page.inner_text("#rsds-notice")
+    page.get_by_role("button", name="Move goal").click()
+    return wait_until(lambda: (lambda n: n if n != before else None)(
+        page.inner_text("#rsds-notice")), 10, 0.05, f"the page's answer to goal {text}")
+
+
+def _timing(samples: list) -> dict:
+    shown = np.array(samples, dtype=float)
+    latency_ms = shown[:, 0] - shown[:, 1] * 1e3
+    span_s = (shown[-1, 0] - shown[0, 0]) / 1e3
+    return {"updates": len(shown), "frames_per_s": (len(shown) - 1) / span_s,
+            "latency_ms_p50": float(np.median(latency_ms)),
+            "latency_ms_p95": float(np.percentile(latency_ms, 95))}
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_the_page_shows_and_steers_the_cell(processes, zenoh_env):
+    from playwright.sync_api import sync_playwright
+
+    from clients import SkillClient
+    from clients.telemetry import RobotFeed
+
+    assert shutil.which(CHROMIUM), "install Debian's chromium: apt-get install -y chromium"
+    processes.start("serve", "skill-server", name="skill_server")
+    sim = processes.start("serve", "sim", name="sim")
+    port = free_port()
+    dashboard = _start_dashboard(processes, port)
+    OUT.mkdir(parents=True, exist_ok=True)
+    with SkillClient(timeout=5.0) as client, RobotFeed(client) as feed, sync_playwright() as pw:
+        client.wait_for("skill_server", "sim", timeout=START_TIMEOUT)
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(f"http://127.0.0.1:{port}")
+        page.wait_for_selector("#rsds-status", timeout=60_000)
+
+        # the page loads and lists the shipped skills
+        wait_until(lambda: all(s in page.inner_text("#rsds-skills") for s in ("geodesic", "grasp")),
+                   30, 0.2, "the shipped skills in the page")
+        _wait_status(page, lambda s: "sim up" in s["text"] and s["stamp"], 30, "sim state shown")
+
+        # executing from the page converges (the page's own status says so)
+        page.evaluate(TIMING_JS)
+        cpu0, wall0 = _cpu_seconds(dashboard.pid), time.monotonic()
+        page.get_by_role("button", name="Execute").click()
+        done = _wait_status(page, lambda s: s["status"] == "succeeded", 60, "convergence")
+        cpu = (_cpu_seconds(dashboard.pid) - cpu0) / (time.monotonic() - wall0)
+        timing = _timing(page.evaluate("window.__rsds"))
+        assert float(done["positionError"]) < 0.01, done
+        page.wait_for_timeout(1500)  # the field arrows and the plot of the end
+        page.screenshot(path=str(OUT / "dashboard.png"))
+
+        # a goal changed from the page shifts the running execution (seen from the client)
+        assert "goal set" in _move_goal(page, FAR)
+        page.get_by_role("button", name="Execute").click()
+        running = _wait_status(page, lambda s: s["status"] == "executing", 20, "a new execution")
+        gid = running["goalId"]
+        assert "shifted" in _move_goal(page, SHIFTED)
+        seen = feed.wait(lambda f: (lambda fb: fb if fb and np.allclose(
+            fb["goal"].position, [0.45, 0.25, 0.35], atol=GOAL_ATOL) else None)(f.feedback(gid)),
+            10, "the shifted goal in the execution's feedback")
+        assert seen["goal_id"] == gid
+
+        # a goal outside the workspace is refused with the reason; the execution keeps its goal
+        notice = _move_goal(page, OUTSIDE)
+        assert "refused" in notice and re.search(r"beyond the reach|has ended", notice), notice
+        assert np.allclose(feed.feedback(gid)["goal"].position, [0.45, 0.25, 0.35])
+        _wait_status(page, lambda s: s["status"] == "succeeded", 60, "the shifted convergence")
+
+        # a push from the page is applied (seen in the simulator's state)
+        page.get_by_role("button", name="Push").click()
+        feed.wait(lambda f: (f.state() or {}).get("wrench_active"), 5, "the push in the state")
+
+        # the simulator dies and comes back: the page says so and goes on
+        processes.stop(sim)
+        _wait_status(page, lambda s: "sim GONE" in s["text"], 20, "the simulator shown gone")
+        processes.start("serve", "sim", name="sim")
+        _wait_status(page, lambda s: "sim up" in s["text"] and "no state" not in s["text"],
+                     START_TIMEOUT, "the simulator shown back")
+        browser.close()
+    figures = {"page": timing, "dashboard_cpu_fraction_of_one_core": cpu}
+    (OUT / "timing.json").write_text(json.dumps(figures, indent=2))
+    print(json.dumps(figures))
+    assert timing["frames_per_s"] > 15, figures  # target 30 (docs/dashboard.md: measured)
+    assert timing["latency_ms_p50"] < 250, figures  # target 100

@@ -1,0 +1,92 @@
+"""The client of a host in a network namespace: a process the tests run with
+``ip netns exec``, since a test's own process lives in the host's namespace. Prints one JSON
+line per result (and ``started`` once an execution is accepted).
+
+    python tests/network/drive.py wait SERVICE ...
+    python tests/network/drive.py execute X Y Z [--timeout S]
+    python tests/network/drive.py train NAME
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from clients import Pose, SkillClient
+from sim.reference import Limits
+
+TRAIN = dict(epochs=15, samples_per_demo=12, n_starts=8, min_success_rate=0.5)
+LIMIT_RTOL = 1e-6
+
+
+def limits_check(records: dict) -> dict:
+    """Peaks of the commanded twist, its mean acceleration between records and its jerk,
+    against the executor's limits (a mean over an interval is bounded by the limit too)."""
+    limits, twist, t = Limits(), records["twist"], records["time"].reshape(-1)
+    accel = np.diff(twist, axis=0) / np.diff(t)[:, None]
+    peaks = {
+        "linear_velocity": np.linalg.norm(twist[:, :3], axis=1).max(),
+        "angular_velocity": np.linalg.norm(twist[:, 3:], axis=1).max(),
+        "linear_acceleration": np.linalg.norm(accel[:, :3], axis=1).max(),
+        "angular_acceleration": np.linalg.norm(accel[:, 3:], axis=1).max(),
+        "linear_jerk": np.linalg.norm(records["jerk"][:, :3], axis=1).max(),
+        "angular_jerk": np.linalg.norm(records["jerk"][:, 3:], axis=1).max(),
+    }
+    over = [k for k, v in peaks.items() if v > getattr(limits, k) * (1 + LIMIT_RTOL)]
+    return {"peaks": {k: float(v) for k, v in peaks.items()}, "over_limits": over,
+            "final_speed": float(np.linalg.norm(twist[-1]))}
+
+
+def execute(client: SkillClient, goal, timeout: float) -> dict:
+    run = client.execute("geodesic", Pose(tuple(goal), Pose.HAND_DOWN), timeout=timeout)
+    print("started", flush=True)
+    result = run.result(timeout=timeout + 30, records=True)
+    return {"status": result.status, "reason": result.reason,
+            "position_error": result.position_error, **limits_check(result.records)}
+
+
+def train(client: SkillClient, name: str) -> dict:
+    from skills.lasa import load_shape
+
+    demos = [(x.numpy(), v.numpy()) for x, v in load_shape("Angle", subsample=50).demos]
+    version = client.train(name, demos, manifold="S2", **TRAIN).result(timeout=240)
+    north = [0.0, 0.0, 1.0]
+    deadline = time.monotonic() + 30
+    while True:  # the model travels to the skill server's host: wait for it there
+        try:
+            served = client.velocity_with_version(name, north).model_version
+        except Exception:
+            served = None
+        if served == version or time.monotonic() > deadline:
+            return {"version": version, "served_version": served}
+        time.sleep(0.2)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("wait").add_argument("services", nargs="+")
+    p = sub.add_parser("execute")
+    p.add_argument("goal", nargs=3, type=float)
+    p.add_argument("--timeout", type=float, default=20.0)
+    sub.add_parser("train").add_argument("name")
+    args = parser.parse_args()
+    with SkillClient(timeout=10.0) as client:
+        if args.cmd == "wait":
+            for service in args.services:
+                client.wait_for(service, timeout=120)
+            out = {"alive": args.services}
+        elif args.cmd == "execute":
+            out = execute(client, args.goal, args.timeout)
+        else:
+            out = train(client, args.name)
+    print(json.dumps(out), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
