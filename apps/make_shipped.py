@@ -1,9 +1,13 @@
-"""Train the shipped pose skills and write them to ``skills/shipped/``.
+"""Teach, record and train the shipped pose skills, written to ``skills/shipped/``.
 
-    .venv/bin/python -m apps.make_shipped [--epochs 1500]
+    .venv/bin/python -m apps.make_shipped [--epochs 400] [--tasks grasp draw]
 
-The files are committed, so a fresh clone serves them without training; this script is how
-they were made (its settings are stored in each file's metadata).
+For each task of the scripted teacher (skills/teacher.py), ten demonstrations are taught by
+hand guiding in the simulator (apps/teach.py `record_task`) and written as
+``<task>_demos.npz`` (poses and times, no velocities); they are preprocessed
+(skills/preprocess.py) and nine train the skill, the tenth is held out. The files are
+committed, so a fresh clone serves them without training; this script is how they were made
+(its settings are stored in each model's metadata).
 """
 
 from __future__ import annotations
@@ -14,33 +18,52 @@ from pathlib import Path
 
 import torch
 
+from apps.teach import record_task, save_recordings
 from models import save_model, success_rate, train
 from models.manifolds import pose_manifold
-from skills.pose_demos import grasp_demos
+from skills.preprocess import DEFAULTS, preprocess
+from skills.teacher import TASKS
 
 SHIPPED = Path(__file__).resolve().parent.parent / "skills" / "shipped"
+N_DEMOS = 10
+RATE_HZ = 10.0
+
+
+def make(task: str, args) -> None:
+    t0 = time.time()
+    recordings = record_task(task, N_DEMOS, seed=args.seed, rate_hz=RATE_HZ)
+    SHIPPED.mkdir(exist_ok=True)
+    demo_file = save_recordings(SHIPPED / f"{task}_demos.npz", recordings, task=task,
+                                rate_hz=RATE_HZ, robot="panda",
+                                extra={"teacher": f"skills.teacher.guide_paths({task!r}, "
+                                                  f"{N_DEMOS}, seed={args.seed})"})
+    print(f"{task}: {N_DEMOS} demonstrations taught in {time.time() - t0:.0f} s -> {demo_file}")
+    demos = preprocess(recordings, pose_manifold().spec(), target=TASKS[task].target,
+                       rate_hz=RATE_HZ)
+    t1 = time.time()
+    model = train(demos[:-1], pose_manifold(), epochs=args.epochs, lr=args.lr,
+                  lr_decay_epoch=int(args.epochs * 2 / 3), seed=args.seed,
+                  validation=demos[-1:], progress=True)
+    rate = success_rate(model, n_starts=200, seed=0, radius=0.3)
+    model.metadata.update({
+        "skill": task, "version": 1, "description": TASKS[task].description,
+        "train_seconds": time.time() - t1, "success_rate_200": float(rate),
+        "demos": f"skills/shipped/{task}_demos.npz: {N_DEMOS} taught by hand guiding, "
+                 f"{N_DEMOS - 1} train + 1 held out",
+        "preprocess": {**DEFAULTS, "rate_hz": RATE_HZ}})
+    save_model(model, SHIPPED / f"{task}.rsds")
+    print(f"wrote {SHIPPED / f'{task}.rsds'}: success {rate:.3f}, {time.time() - t1:.0f} s")
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--epochs", type=int, default=1500)
+    parser.add_argument("--epochs", type=int, default=400)
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tasks", nargs="+", default=sorted(TASKS), choices=sorted(TASKS))
     args = parser.parse_args(argv)
-    demos = grasp_demos(seed=args.seed)
-    t0 = time.time()
-    model = train(demos[:-1], pose_manifold(), epochs=args.epochs, lr=args.lr,
-                  lr_decay_epoch=int(args.epochs * 2 / 3), seed=args.seed, validation=demos[-1:],
-                  progress=True)
-    rate = success_rate(model, n_starts=200, seed=0, radius=0.3)
-    model.metadata.update({
-        "skill": "grasp", "version": 1,
-        "description": "grasp approach: down onto the object, turning 90 deg about the tool axis",
-        "train_seconds": time.time() - t0, "success_rate_200": float(rate),
-        "demos": f"skills.pose_demos.grasp_demos(seed={args.seed}), 9 train + 1 held out"})
-    SHIPPED.mkdir(exist_ok=True)
-    save_model(model, SHIPPED / "grasp.rsds")
-    print(f"wrote {SHIPPED / 'grasp.rsds'}: success {rate:.3f}, {time.time() - t0:.0f} s")
+    for task in args.tasks:
+        make(task, args)
     return 0
 
 

@@ -178,6 +178,12 @@ class RobotFeed(_Feed):
         with self._lock:
             return self._feedback.get(goal_id)
 
+    def feedbacks(self) -> list[dict]:
+        """The newest feedback message of each goal heard of (at most MAX_GOALS), oldest
+        goal first."""
+        with self._lock:
+            return list(self._feedback.values())
+
     def wait(self, predicate, timeout: float = 10.0, what: str = "condition"):
         """Poll ``predicate(feed)`` until it returns a true value (returned), or TimeoutError."""
         deadline = time.monotonic() + timeout

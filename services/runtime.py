@@ -19,6 +19,7 @@ from typing import Callable, Iterator
 import zenoh
 
 from protocol import ErrorCode, Keys, ProtocolError, encode, error_payload
+from protocol.caps import check_size
 from protocol.config import key_prefix, zenoh_config
 from protocol.connect import open_session
 from realtime import MAX_PRIORITY, check_priority, priority_from_env
@@ -68,10 +69,13 @@ def reply_error(query: zenoh.Query, code: ErrorCode, message: str) -> None:
 
 
 def payload_of(query: zenoh.Query) -> bytes:
-    """The request payload, or ProtocolError when a query carries none."""
+    """The request payload, or ProtocolError when a query carries none or more bytes than its
+    key's cap (protocol/caps.py)."""
     if query.payload is None:
         raise ProtocolError(ErrorCode.MALFORMED, "request has no payload (expected a msgpack map)")
-    return query.payload.to_bytes()
+    payload = query.payload
+    check_size(str(query.key_expr), len(payload))  # before copying or decoding it
+    return payload.to_bytes()
 
 
 def error_of(exc: Exception, query: zenoh.Query) -> tuple[ErrorCode, str]:
@@ -101,8 +105,11 @@ def finish(query: zenoh.Query, *, msg: dict | None = None, error: tuple | None =
 
 
 def answer(query: zenoh.Query, handler: Handler) -> None:
-    """Run ``handler`` for one query and always reply and drop it."""
+    """Run ``handler`` for one query and always reply and drop it. A request over its key's
+    cap is refused first, also for handlers that ignore the payload."""
     try:
+        if query.payload is not None:
+            check_size(str(query.key_expr), len(query.payload))
         msg = handler(query)
     except Exception as exc:  # a bad request or a bug must not kill the service
         finish(query, error=error_of(exc, query))

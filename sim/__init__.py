@@ -13,7 +13,7 @@ from .records import Records
 from .reference import Limits, ReferenceStatus
 from .robot import Robot
 from .source import FunctionSource, ThreadedSource, VelocitySource
-from .teach import Recording, TeachGains, TeachMode, TeachPhase
+from .teach import Recording, TeachGains, TeachMode, TeachPhase, teach_demonstration
 from .world import HOME_JOINTS, RobotState, Simulation
 
 __all__ = [
@@ -43,4 +43,5 @@ __all__ = [
     "GuidePath",
     "Recording",
     "path_through",
+    "teach_demonstration",
 ]

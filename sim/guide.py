@@ -4,10 +4,11 @@ guide path that a teacher streams (what a person's hand does to a compliant robo
     F = clip(K_t (p_g - p) + D_t (v_g - v), F_max)          N, world frame, at the tool
     M = clip(K_r Log(q_g ⊗ q^*) + D_r (ω_g - ω), M_max)     N m, world frame
 
-The defaults (docs/sim.md): K_t = 300 N/m, K_r = 10 N m/rad, caps 30 N and 3 N m, the hand's
-own damping D_t = 30 N s/m, D_r = 0.5 N m s/rad on the *relative* velocity (so it adds no lag
-at steady speed). Moving at speed v against the robot's teach damping D (sim/teach.py), the
-tool trails the guide by the spring's lag D v / K in steady state (`GuideSpring.lag`).
+The defaults (docs/sim.md): K_t = 300 N/m, K_r = 20 N m/rad, caps 30 N and 3 N m, the hand's
+own damping D_t = 30 N s/m, D_r = 2.5 N m s/rad on the *relative* velocity (so it adds no lag
+at steady speed; with the teach damping it makes the guided hand about 0.7 critically
+damped). Moving at speed v against the robot's teach damping D (sim/teach.py), the tool
+trails the guide by the spring's lag D v / K in steady state (`GuideSpring.lag`).
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ __all__ = ["GuideSpring", "GuidePath", "slerp"]
 @dataclass(frozen=True)
 class GuideSpring:
     stiffness: float = 300.0  # N/m
-    rotational_stiffness: float = 10.0  # N m/rad
+    rotational_stiffness: float = 20.0  # N m/rad
     damping: float = 30.0  # N s/m, on the relative velocity (the hand's own damping)
-    rotational_damping: float = 0.5  # N m s/rad
+    rotational_damping: float = 2.5  # N m s/rad: the wrist's ~0.3 kg m^2 about the tool axis
     max_force: float = 30.0  # N
     max_torque: float = 3.0  # N m
 

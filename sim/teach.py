@@ -25,11 +25,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .guide import GuidePath, GuideSpring
+from .guide import GuidePath, GuideSpring, path_through
 from .robot import Robot
 from .world import JOINT_POSITION_LIMITS
 
-__all__ = ["TeachGains", "TeachMode", "TeachPhase", "Recording"]
+__all__ = ["TeachGains", "TeachMode", "TeachPhase", "Recording", "teach_demonstration"]
 
 _REGULARISE = 1e-6  # added to the diagonal of Λ^-1, bounds Λ at singularities
 
@@ -46,7 +46,7 @@ class TeachGains:
     """
 
     damping: float = 15.0
-    rotational_damping: float = 0.5
+    rotational_damping: float = 1.0
     nullspace_stiffness: float = 10.0
     nullspace_damping: float = 3.0
     limit_margin: float = 0.1
@@ -233,3 +233,25 @@ class Recording:
     @property
     def poses(self) -> np.ndarray:
         return np.array(self._poses).reshape(-1, 7)
+
+
+def teach_demonstration(robot: Robot, path: GuidePath, *, rate_hz: float = 10.0,
+                        settle_s: float = 0.5, approach_speed: float = 0.2) -> Recording:
+    """One demonstration by hand guiding, in process: teach mode on, the hand guided to the
+    path's start (not recorded), then along `path` and held `settle_s` s (recorded at
+    `rate_hz`), teach mode off. Returns the recording of the measured tool pose."""
+    mode = TeachMode(robot)
+    mode.guide(path_through(np.array([robot.state.pose, path.poses[0]]), approach_speed,
+                            4 * approach_speed, settle_s=0.5))
+    while mode.guide_remaining_s > 0 or mode.phase is TeachPhase.ENTERING:
+        mode.step()
+    recording = Recording(rate_hz)
+    mode.guide(path)
+    end = robot.sim.time + path.duration + settle_s
+    while robot.sim.time < end:
+        mode.step()
+        recording.add(robot.state)
+    mode.leave()
+    while robot.teach is not None:
+        mode.step()
+    return recording

@@ -24,6 +24,7 @@ from apps.dashboard.views import field_slice, jobs_rows, liveness_line, skill_ro
 from apps.stats import line as telemetry_line
 from clients import InvalidRequest, Pose, RSDSError, SkillClient
 from clients.telemetry import RobotFeed, TelemetryFeed
+from sim.goal import Workspace, validate_goal
 
 log = logging.getLogger("rsds.dashboard")
 
@@ -45,6 +46,9 @@ class Dashboard:
         self.scene = RobotScene(server)
         self.panels = Panels(server)
         self._lock = threading.Lock()
+        # held while an execute request is in flight: a goal sent meanwhile waits for its answer
+        # (the simulator's feedback may show the run before the reply reaches us)
+        self._starting = threading.Lock()
         self._execution = None  # the clients.Execution started from this page
         self._last_goal_id: str | None = None
         self._goal = np.array(DEFAULT_GOAL)  # the goal the controls hold (accepted or set)
@@ -82,12 +86,13 @@ class Dashboard:
         skill = self.panels.skill.value
         if skill not in self._skills:
             raise InvalidRequest(f"no hosted skill {skill!r} to execute; choose one")
-        goal = self._goal.copy()
-        execution = self.client.execute(skill, Pose.from_array(goal), timeout=60.0,
-                                        robot=self.robot)
-        with self._lock:
-            old, self._execution = self._execution, execution
-            self._errors.clear()
+        with self._starting:
+            goal = self._goal.copy()
+            execution = self.client.execute(skill, Pose.from_array(goal), timeout=60.0,
+                                            robot=self.robot)
+            with self._lock:
+                old, self._execution = self._execution, execution
+                self._errors.clear()
         if old is not None:
             old.close()
         self.scene.clear_trail()
@@ -140,10 +145,17 @@ class Dashboard:
                 self._send_goal(pose)
 
     def _send_goal(self, pose: np.ndarray) -> None:
-        execution = self._running_own()
+        with self._starting:
+            execution = self._running_own()
+        log.debug("goal %s for %s", pose[:3], execution and execution.goal_id)
         where = np.round(pose[:3], 3).tolist()
-        if execution is None:
-            self._goal = pose
+        if execution is None:  # checked as the simulator will check it (sim/goal.py)
+            try:
+                self._goal = validate_goal(pose, Workspace())
+            except ValueError as exc:
+                self.scene.show_goal(self._goal)
+                self.panels.set_notice(f"goal {where} refused: {exc}", error=True)
+                return
             self.panels.set_notice(f"goal set to {where}; Execute runs toward it")
             return
         try:

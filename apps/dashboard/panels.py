@@ -7,7 +7,9 @@ the status's figures as ``data-*`` attributes.
 
 from __future__ import annotations
 
+import collections
 import html
+import time
 
 import numpy as np
 import viser
@@ -16,6 +18,7 @@ import viser.uplot as uplot
 PUSH_DIRECTIONS = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0),
                    "+z": (0, 0, 1), "-z": (0, 0, -1)}
 DEFAULT_GOAL = (0.5, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0)  # m and (x, y, z, w): in front, hand down
+NOTICES = 4  # answers to actions the page keeps showing
 PLOT_POINTS = 400  # samples of the error plot (20 s of 20 Hz feedback)
 
 
@@ -38,7 +41,8 @@ class Panels:
         gui = server.gui
         gui.configure_theme(control_width="large", dark_mode=False)
         self.status = gui.add_html(_status_html({}))
-        self.notice = gui.add_html(_notice_html("ready"))
+        self.notice = gui.add_html(_notice_html([("", "ready", False)]))
+        self._notices: collections.deque = collections.deque(maxlen=NOTICES)
         with gui.add_folder("Execute"):
             self.skill = gui.add_dropdown("Skill", ("(none yet)",))
             self.goal_text = gui.add_text("Goal xyz (m)", " ".join(f"{v:g}" for v in
@@ -60,7 +64,7 @@ class Panels:
                 (uplot.Series(label="t (s)"),
                  uplot.Series(label="position (mm)", stroke="#d9480f", width=2),
                  uplot.Series(label="orientation (deg)", stroke="#1c7ed6", width=2)),
-                aspect=1.8)
+                scales={"x": uplot.Scale(time=False, auto=True)}, aspect=1.8)
         with gui.add_folder("Skills"):
             self.skills = gui.add_html(_table_html("rsds-skills", [], ("skill", "version",
                                                                        "manifold", "trained")))
@@ -78,7 +82,9 @@ class Panels:
         self.status.content = _status_html(figures)
 
     def set_notice(self, text: str, error: bool = False) -> None:
-        self.notice.content = _notice_html(text, error)
+        """The answer to the newest action, above the older ones (NOTICES kept)."""
+        self._notices.appendleft((time.strftime("%H:%M:%S"), text, error))
+        self.notice.content = _notice_html(list(self._notices))
 
     def set_skills(self, rows: list[tuple]) -> None:
         self.skills.content = _table_html("rsds-skills", rows, ("skill", "version", "manifold",
@@ -107,10 +113,16 @@ def _status_html(f: dict) -> str:
             + "<br>".join(lines) + "</div>")
 
 
-def _notice_html(text: str, error: bool = False) -> str:
-    color = "#c92a2a" if error else "#2b8a3e"
-    return (f"<div id='rsds-notice' data-error='{int(error)}' style='color:{color};"
-            f"font-size:12px'>{html.escape(text)}</div>")
+def _notice_html(notices: list[tuple]) -> str:
+    """The newest notice (``#rsds-notice``), then the older ones (``#rsds-notices``)."""
+    def item(stamp: str, text: str, error: bool, element_id: str = "") -> str:
+        color = "#c92a2a" if error else "#2b8a3e"
+        return (f"<div {element_id} data-error='{int(error)}' style='color:{color}'>"
+                f"{stamp} {html.escape(text)}</div>")
+
+    first, older = notices[0], notices[1:]
+    return (f"<div id='rsds-notices' style='font-size:12px'>{item(*first, 'id=rsds-notice')}"
+            + "".join(item(*n) for n in older) + "</div>")
 
 
 def _table_html(element_id: str, rows: list[tuple], head: tuple) -> str:

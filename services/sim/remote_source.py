@@ -34,7 +34,11 @@ class RemoteVelocitySource:
     def submit(self, x: np.ndarray) -> None:
         payload = encode_with_array({}, "x", np.ascontiguousarray(x, dtype=np.float64)[None, :])
         self.queries += 1
-        self._pending.append((self._session.get(self._key, payload=payload, timeout=self._timeout),
+        # Consolidation off: each reply is delivered as it comes, so with replica skill servers
+        # the first answer is used at once (Zenoh's default, "latest", holds every reply until
+        # all replicas have answered, and a killed one until its link closes).
+        self._pending.append((self._session.get(self._key, payload=payload, timeout=self._timeout,
+                                                consolidation=zenoh.ConsolidationMode.NONE),
                               time.perf_counter()))
         # a query that old is superseded anyway; Zenoh ends it at its timeout
         del self._pending[:-4]

@@ -19,7 +19,9 @@ import numpy as np
 from clients import Pose, SkillClient
 from sim.reference import Limits
 
-TRAIN = dict(epochs=15, samples_per_demo=12, n_starts=8, min_success_rate=0.5)
+# a small job: what is tested is where the model goes, not how good it is
+TRAIN = dict(epochs=3, samples_per_demo=8, n_starts=4, min_success_rate=0.0, hidden_layers=1,
+             n_charts=2, steps_per_chart=4)
 LIMIT_RTOL = 1e-6
 
 
@@ -54,15 +56,16 @@ def train(client: SkillClient, name: str) -> dict:
 
     demos = [(x.numpy(), v.numpy()) for x, v in load_shape("Angle", subsample=50).demos]
     version = client.train(name, demos, manifold="S2", **TRAIN).result(timeout=240)
-    north = [0.0, 0.0, 1.0]
+    start = demos[0][0][0]  # a state on the skill's manifold
     deadline = time.monotonic() + 30
+    served, error = None, ""
     while True:  # the model travels to the skill server's host: wait for it there
         try:
-            served = client.velocity_with_version(name, north).model_version
-        except Exception:
-            served = None
+            served = client.velocity_with_version(name, start).model_version
+        except Exception as exc:  # not hosted yet (SkillNotFound) or a late reply
+            error = f"{type(exc).__name__}: {exc}"
         if served == version or time.monotonic() > deadline:
-            return {"version": version, "served_version": served}
+            return {"version": version, "served_version": served, "last_error": error}
         time.sleep(0.2)
 
 

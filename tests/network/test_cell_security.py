@@ -83,6 +83,15 @@ def test_only_the_simulator_identity_answers_robot_keys(cell, identity):
     assert answers("sim") == [b"fake"]  # the same code with the simulator's identity works
 
 
+def test_a_request_over_its_cap_gets_an_error_reply_naming_the_cap(cell):
+    with raw_session(cell.port, cell_dir=cell.dir, identity="client") as client:
+        replies = list(client.get("rsds/skills", payload=b"\x80" + b" " * 5000, timeout=5.0))
+        (reply,) = replies
+        assert reply.err is not None and b"4096-byte cap" in reply.err.payload.to_bytes()
+        ok = list(client.get("rsds/skills", payload=b"\x80", timeout=5.0))  # still serving
+        assert ok and ok[0].ok is not None
+
+
 def test_model_published_by_the_trainer_identity_is_served(cell):
     version = served(cell)["geodesic"] + 1
     with raw_session(cell.port, cell_dir=cell.dir, identity="trainer") as trainer:

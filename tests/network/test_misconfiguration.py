@@ -12,8 +12,15 @@ import pytest
 
 from services.launcher import free_port
 from tests.conftest import Processes, wait_until
-from tests.network.cell import (MULTI_HOST_ROUTER, OneHostCell, base_env, make_cell, raw_session,
-                                router_env, rsds)
+from tests.network.cell import (
+    MULTI_HOST_ROUTER,
+    OneHostCell,
+    base_env,
+    make_cell,
+    raw_session,
+    router_env,
+    rsds,
+)
 
 pytestmark = pytest.mark.timeout(180)
 

@@ -1,0 +1,93 @@
+"""What telemetry costs the velocity query: its round trip with telemetry on and off, side by side.
+
+Starts two skill servers, each on a private Zenoh port of its own, one as usual (telemetry on:
+meters on the query path, a frame a second) and one with ``RSDS_TELEMETRY=0``; then from this
+process queries each every 1 ms in alternating 1 s blocks (bench_zenoh_rtt.py's pacing), so
+load from elsewhere on a shared machine falls on both alike, and prints JSON: p50, p99, max
+round trip (ms) of each and the cost of telemetry as a fraction of the median (target <= 2%).
+It also reads one telemetry frame of the server that publishes them, as a check that the
+meters were on the path measured.
+
+    .venv/bin/python bench/bench_telemetry.py [--seconds 20] [--skill geodesic]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+from _stack import REPO, realtime
+from bench_zenoh_rtt import interleaved, paced
+
+from clients import SkillClient
+from clients.telemetry import TelemetryFeed
+from protocol.config import ENV_CONFIG, ENV_PREFIX
+from protocol.telemetry import ENV_TELEMETRY
+from services.launcher import private_env
+
+
+def _server(stack: ExitStack, telemetry: bool) -> dict:
+    """A skill server on a port and prefix of its own; stopped when ``stack`` closes."""
+    name = "on" if telemetry else "off"
+    env = private_env(Path(tempfile.mkdtemp(prefix=f"rsds-bench-telemetry-{name}-")),
+                      prefix=f"bench{name}", log_level="WARNING")
+    env[ENV_TELEMETRY] = "1" if telemetry else "0"
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "serve", "skill-server"], env=env,
+                            cwd=REPO)
+
+    def stop():
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+    stack.callback(stop)
+    return env
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0, help="seconds of queries each")
+    parser.add_argument("--skill", default="geodesic")
+    parser.add_argument("--warmup", type=float, default=2.0)
+    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N")
+    args = parser.parse_args(argv)
+    applied = realtime(args.realtime_priority)
+    x = np.array([0.4, 0.1, 0.3, 1.0, 0.0, 0.0, 0.0])
+    with ExitStack() as stack:
+        clients = {}
+        for name, on in (("telemetry_on", True), ("telemetry_off", False)):
+            env = _server(stack, on)
+            clients[name] = stack.enter_context(
+                SkillClient(config=env[ENV_CONFIG], prefix=env[ENV_PREFIX], timeout=1.0))
+        for client in clients.values():
+            client.wait_for(timeout=180)
+        cases = {name: (lambda c=c: c.velocity(args.skill, x)) for name, c in clients.items()}
+        for fn in cases.values():
+            paced(fn, args.warmup)
+        feed = stack.enter_context(TelemetryFeed(clients["telemetry_on"]))
+        results = interleaved(cases, args.seconds)
+        frame = feed.latest("skill_server")
+        off_feed = stack.enter_context(TelemetryFeed(clients["telemetry_off"]))
+        off_quiet = not off_feed.wait("skill_server", timeout=2.5)
+    on, off = results["telemetry_on"]["p50_ms"], results["telemetry_off"]["p50_ms"]
+    results["cost_p50_ms"] = on - off
+    results["cost_fraction_of_median"] = (on - off) / off
+    results["server_frame"] = frame.frame["skills"].get(args.skill) if frame else None
+    results["off_server_published_nothing"] = off_quiet
+    results["skill"] = args.skill
+    results["seconds_each"] = args.seconds
+    results["realtime_priority"] = args.realtime_priority if applied else 0
+    print(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,144 @@
+"""The scripted teacher: guide paths for the paper's two Panda tasks (section 4.2), with the
+variability of a person's hand (seeded). The simulator's hand guiding turns each guide path
+into a demonstration (apps/make_shipped.py records them; what is recorded is the robot's
+measured tool pose, never these paths).
+
+- *grasp*: from a start above and beside the object, down onto the grasp pose from above,
+  turning 90 degrees about the tool axis on the way.
+- *draw*: a V-shaped stroke in the horizontal plane of the table, the tool pointing down and
+  its x axis facing the direction of motion, so the orientation turns at the V's vertex.
+
+A guide path is (poses (N, 7), times (N,) s from 0): metres and unit quaternions (x, y, z, w),
+world frame (the Panda's base), sampled at `GUIDE_RATE_HZ`. Variability: the start pose,
+the speed, the path's shape (a sideways bulge, the vertex), and a tremor of about a
+millimetre at 8-12 Hz, the band of physiological tremor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["TASKS", "Task", "guide_paths", "GUIDE_RATE_HZ"]
+
+GUIDE_RATE_HZ = 100.0
+HAND_DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # (x, y, z, w): the tool's z axis pointing down
+
+
+def _about_tool_z(q: np.ndarray, angle) -> np.ndarray:
+    """q ⊗ (0, 0, sin(a/2), cos(a/2)) for each angle: turns about the tool's own z axis."""
+    a = np.asarray(angle, dtype=float)[..., None] / 2
+    s, c = np.sin(a), np.cos(a)
+    x, y, z, w = q
+    return np.concatenate([c * x + s * y, c * y - s * x, c * z + s * w, c * w - s * z], axis=-1)
+
+
+def _min_jerk(n: int) -> np.ndarray:
+    u = np.linspace(0.0, 1.0, n)
+    return u ** 3 * (10 - 15 * u + 6 * u * u)
+
+
+def _tremor(rng: np.random.Generator, n: int, amplitude: float) -> np.ndarray:
+    """(n, 3) m: a sum of three sines in 8-12 Hz with random phases, fading at both ends."""
+    t = np.arange(n) / GUIDE_RATE_HZ
+    out = np.zeros((n, 3))
+    for _ in range(3):
+        f = rng.uniform(8.0, 12.0)
+        out += np.sin(2 * np.pi * f * t[:, None] + rng.uniform(0, 2 * np.pi, 3))
+    return amplitude / 3 * out * np.sin(np.pi * np.linspace(0, 1, n))[:, None]
+
+
+def _timed(path: np.ndarray, speed: float) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (M, 3) along a curve, re-timed by arc length with a minimum-jerk profile of
+    mean speed `speed` m/s; returns (indices into the curve (N,) as floats, times (N,))."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    arc = np.r_[0.0, np.cumsum(seg)]
+    duration = max(arc[-1] / speed, 0.5)
+    n = int(duration * GUIDE_RATE_HZ) + 1
+    s = _min_jerk(n) * arc[-1]
+    return np.interp(s, arc, np.arange(len(path))), np.arange(n) / GUIDE_RATE_HZ
+
+
+def _bezier(points: np.ndarray, m: int = 400) -> np.ndarray:
+    """(m, 3) samples of the Bezier curve with control `points` (K, 3) (de Casteljau)."""
+    u = np.linspace(0.0, 1.0, m)[:, None]
+    p = [np.broadcast_to(pt, (m, 3)) for pt in points]
+    while len(p) > 1:
+        p = [(1 - u) * a + u * b for a, b in zip(p[:-1], p[1:], strict=True)]
+    return p[0]
+
+
+@dataclass(frozen=True)
+class Task:
+    name: str
+    target: np.ndarray  # (7,) the common end of the demonstrations
+    description: str
+
+    def guide_path(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        return _PATHS[self.name](self, rng)
+
+
+def _grasp(task: Task, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    p_star, q_star = task.target[:3], task.target[3:]
+    start = p_star + np.array([rng.uniform(-0.15, 0.05), rng.uniform(-0.2, 0.2),
+                               rng.uniform(0.15, 0.25)])
+    above = p_star + np.array([0.0, 0.0, rng.uniform(0.06, 0.1)])
+    bulge = start + rng.normal(0.0, 0.03, 3) * np.array([1, 1, 0.3])
+    curve = _bezier(np.array([start, bulge, above, p_star]))
+    idx, times = _timed(curve, rng.uniform(0.08, 0.13))
+    pos = np.array([np.interp(idx, np.arange(len(curve)), curve[:, k]) for k in range(3)]).T
+    turn0 = -math.radians(90) + rng.normal(0.0, math.radians(8))
+    # the turn is done by the time the hand is above the object (a person turns early)
+    s = np.clip(idx / (len(curve) - 1) / 0.8, 0.0, 1.0)
+    quats = _about_tool_z(q_star, turn0 * (1 - s * s * (3 - 2 * s)))
+    pos += _tremor(rng, len(pos), 0.001)
+    return np.hstack([pos, quats]), times
+
+
+def _draw(task: Task, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    end = task.target[:3]
+    heading_out = math.radians(45)  # the second leg runs toward +x +y at the end
+    leg2 = rng.uniform(0.12, 0.16)
+    vertex = end - leg2 * np.array([math.cos(heading_out), math.sin(heading_out), 0.0])
+    vertex[:2] += rng.normal(0.0, 0.01, 2)
+    heading_in = -heading_out + rng.normal(0.0, math.radians(5))  # the V's first leg
+    leg1 = rng.uniform(0.12, 0.16)
+    start = vertex - leg1 * np.array([math.cos(heading_in), math.sin(heading_in), 0.0])
+    start[2] += rng.normal(0.0, 0.005)
+    r = 0.02  # m: the hand rounds the vertex
+    d_in = (vertex - start) / np.linalg.norm(vertex - start)
+    d_out = (end - vertex) / np.linalg.norm(end - vertex)
+    corner = _bezier(np.array([vertex - r * d_in, vertex, vertex + r * d_out]), 60)
+    curve = np.vstack([np.linspace(start, vertex - r * d_in, 200)[:-1], corner,
+                       np.linspace(vertex + r * d_out, end, 200)[1:]])
+    idx, times = _timed(curve, rng.uniform(0.06, 0.1))
+    pos = np.array([np.interp(idx, np.arange(len(curve)), curve[:, k]) for k in range(3)]).T
+    tangent = np.gradient(curve, axis=0)
+    yaw = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
+    yaw = np.interp(idx, np.arange(len(curve)), yaw)
+    pos += _tremor(rng, len(pos), 0.001)
+    # hand down with the tool's x axis along the motion: a turn about the tool axis by -yaw
+    # (the hand-down frame mirrors y), so q = q_down ⊗ Rz(-yaw)
+    quats = _about_tool_z(HAND_DOWN, -yaw)
+    return np.hstack([pos, quats]), times
+
+
+_PATHS = {"grasp": _grasp, "draw": _draw}
+TASKS = {
+    "grasp": Task("grasp", np.array([0.5, 0.0, 0.25, 1.0, 0.0, 0.0, 0.0]),
+                  "grasp approach: down onto the object from above, turning 90 deg about the "
+                  "tool axis"),
+    "draw": Task("draw", np.r_[0.55, 0.1, 0.2, _about_tool_z(HAND_DOWN, -math.radians(45))],
+                 "drawing: a V-shaped stroke in the table's plane, the tool facing the "
+                 "direction of motion"),
+}
+
+
+def guide_paths(task: str, n: int = 10, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`n` guide paths (poses (N, 7), times (N,)) of `task` ('grasp' or 'draw'), seeded."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; choose one of {sorted(TASKS)}")
+    rng = np.random.default_rng(seed)
+    return [TASKS[task].guide_path(rng) for _ in range(n)]
