@@ -34,8 +34,8 @@ services:
       RSDS_ROUTER_CONFIG:
       RSDS_ACCESS_CONTROL:
       RSDS_CELL_DIR:
-      RSDS_ZENOH_LISTEN:
-      RSDS_ZENOH_CONNECT:
+      RSDS_ROUTER_LISTEN:   # endpoints replacing the router file's (a multi-host cell)
+      RSDS_ROUTER_CONNECT:
       RSDS_LOG_LEVEL: "INFO"
     healthcheck:
       test: ["CMD", "rsds", "health", "router"]

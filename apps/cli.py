@@ -31,6 +31,7 @@ EXTENSIONS = {
     "demo": ("apps.demo", "run the main job: the stack, a skill execution, a goal shift, a push"),
     "eval": ("apps.eval", "reproduce the paper's studies (rsds eval lasa ...)"),
     "train": ("apps.train", "train a skill from a demonstration file or lasa:<shape>"),
+    "teach": ("apps.teach", "record demonstrations by hand guiding the simulated robot"),
     "stats": ("apps.stats", "the services' telemetry, live, one line per service"),
     "dashboard": ("apps.dashboard", "a live browser dashboard of the cell (viser)"),
 }

@@ -100,11 +100,25 @@ def run(args) -> dict:
         "records_at_100Hz": int(len(jerk)),
     }
     (out / "result.json").write_text(json.dumps(summary, indent=2))
-    _pictures(out, snapshots, rec, GOAL_A, GOAL_B)
+    _pictures(out, snapshots, rec, GOAL_A, GOAL_B, _demonstrations(skill, GOAL_B))
     return summary
 
 
-def _pictures(out: Path, snapshots: dict, rec: dict, goal_a: Pose, goal_b: Pose) -> None:
+def _demonstrations(skill: str, goal: Pose) -> list[np.ndarray]:
+    """The shipped skill's recorded demonstrations (skills/shipped/<skill>_demos.npz), their
+    positions (T, 3) moved to end at `goal` as the goal shift moves the skill; [] if none."""
+    from services.trainer.demofile import DemoFileError, load_demos
+
+    path = Path(__file__).resolve().parent.parent / "skills" / "shipped" / f"{skill}_demos.npz"
+    try:
+        _, demos = load_demos(path)
+    except DemoFileError:
+        return []
+    return [x[:, :3] - x[-1, :3] + np.asarray(goal.position) for x, _ in demos]
+
+
+def _pictures(out: Path, snapshots: dict, rec: dict, goal_a: Pose, goal_b: Pose,
+              demos: list | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,6 +133,9 @@ def _pictures(out: Path, snapshots: dict, rec: dict, goal_a: Pose, goal_b: Pose)
     ax = fig.add_subplot(1, 3, 1, projection="3d")
     ax.plot(*measured[:, :3].T, label="tool (measured)")
     ax.plot(*reference[:, :3].T, "--", label="reference (Ruckig)")
+    for i, d in enumerate(demos or []):
+        ax.plot(*d.T, color="gray", lw=0.6, alpha=0.6,
+                label="demonstrations (moved to goal B)" if i == 0 else None)
     ax.scatter(*goal_a.position, marker="x", color="gray", label="goal A (before shift)")
     ax.scatter(*goal_b.position, marker="*", s=80, color="red", label="goal B")
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
@@ -169,7 +186,7 @@ def print_table(summary: dict) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="rsds demo", description=__doc__.splitlines()[0])
     parser.add_argument("--skill", default="grasp",
-                        help="skill to execute (falls back to geodesic)")
+                        help="skill to execute: grasp, draw, ... (falls back to geodesic)")
     parser.add_argument("--out", default="out/demo")
     parser.add_argument("--timeout", type=float, default=30.0, help="execution timeout, s")
     parser.add_argument("--keep", action="store_true",

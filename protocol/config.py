@@ -5,7 +5,8 @@ no authentication. A cell of several hosts uses the files in ``deploy/`` (one ro
 the host's processes in client mode connected to it; docs/services.md "Cells"), with these
 environment variables filling what differs from host to host:
 
-- ``RSDS_ZENOH_LISTEN``, ``RSDS_ZENOH_CONNECT``: comma-separated endpoints replacing the file's.
+- ``RSDS_ZENOH_LISTEN``, ``RSDS_ZENOH_CONNECT``: comma-separated endpoints replacing the file's;
+  for the router ``RSDS_ROUTER_LISTEN``, ``RSDS_ROUTER_CONNECT`` (so one shell can set both).
 - ``RSDS_CELL_DIR`` (default ``var/cell``): this host's secrets. Relative paths of the file's
   ``transport/auth/usrpwd/dictionary_file`` and ``transport/link/tls/*`` are read there, and
   each process's credentials from ``credentials/<identity>`` (one line ``user:password``).
@@ -29,6 +30,8 @@ ENV_CONFIG = "RSDS_ZENOH_CONFIG"
 ENV_PREFIX = "RSDS_PREFIX"
 ENV_LISTEN = "RSDS_ZENOH_LISTEN"
 ENV_CONNECT = "RSDS_ZENOH_CONNECT"
+ENV_ROUTER_LISTEN = "RSDS_ROUTER_LISTEN"
+ENV_ROUTER_CONNECT = "RSDS_ROUTER_CONNECT"
 ENV_CELL_DIR = "RSDS_CELL_DIR"
 ENV_USER = "RSDS_ZENOH_USER"
 ENV_PASSWORD = "RSDS_ZENOH_PASSWORD"
@@ -99,7 +102,7 @@ def zenoh_config(*, role: str = "service", endpoint: str | None = None,
         conf = zenoh.Config.from_file(str(path))
     except zenoh.ZError as exc:
         raise ConfigError(f"Zenoh config {path} ({ENV_CONFIG}) does not parse: {exc}") from None
-    _apply_endpoints(conf, path, endpoint)
+    _apply_endpoints(conf, path, endpoint, router=role == "router")
     if role == "client":
         connect = set(endpoints(conf, "connect"))
         listen = [e for e in endpoints(conf, "listen") if e not in connect]
@@ -108,14 +111,19 @@ def zenoh_config(*, role: str = "service", endpoint: str | None = None,
     return conf
 
 
-def _apply_endpoints(conf: zenoh.Config, path: Path, endpoint: str | None) -> None:
+def endpoint_variables(router: bool) -> tuple[str, str]:
+    """The (listen, connect) override variables of a router or of any other process."""
+    return (ENV_ROUTER_LISTEN, ENV_ROUTER_CONNECT) if router else (ENV_LISTEN, ENV_CONNECT)
+
+
+def _apply_endpoints(conf: zenoh.Config, path: Path, endpoint: str | None, router: bool) -> None:
     if endpoint is not None:
         if not isinstance(endpoint, str) or not re.match(r"^[a-z]+/.+:\d+$", endpoint):
             raise ValueError(f"endpoint must look like 'tcp/127.0.0.1:7447', got {endpoint!r}")
         ephemeral = endpoint.rsplit(":", 1)[0] + ":0"
         conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
         conf.insert_json5("listen/endpoints", json.dumps([endpoint, ephemeral]))
-    for section, env in (("listen", ENV_LISTEN), ("connect", ENV_CONNECT)):
+    for section, env in zip(("listen", "connect"), endpoint_variables(router), strict=True):
         override = _env_endpoints(env)
         if override is not None:
             conf.insert_json5(f"{section}/endpoints", json.dumps(override))

@@ -14,7 +14,7 @@ import ssl
 
 import zenoh
 
-from protocol.config import ConfigError, credentials_source, endpoints, mode
+from protocol.config import ConfigError, credentials_source, endpoint_variables, endpoints, mode
 
 PROBE_TIMEOUT = 2.0  # s
 
@@ -31,10 +31,11 @@ def diagnose(conf: zenoh.Config, identity: str | None, error: str, *,
              connect: list[str] | None = None) -> str:
     """One paragraph: what failed, the setting, what to do. ``connect``: probe only these
     endpoints (a router's unlinked peers), not the listen ones."""
+    listen_var, connect_var = endpoint_variables(mode(conf) == "router")
     for endpoint in endpoints(conf, "listen") if connect is None else []:
         problem = _bind_problem(endpoint)
         if problem:
-            return (f"cannot listen on {endpoint} (listen/endpoints or $RSDS_ZENOH_LISTEN): "
+            return (f"cannot listen on {endpoint} (listen/endpoints or ${listen_var}): "
                     f"{problem}; stop what holds the port or choose another")
     connect = endpoints(conf, "connect") if connect is None else connect
     for endpoint in connect:
@@ -43,7 +44,7 @@ def diagnose(conf: zenoh.Config, identity: str | None, error: str, *,
             socket.create_connection((host, port), PROBE_TIMEOUT).close()
         except OSError as exc:
             return (f"the router at {endpoint} cannot be reached (connect/endpoints or "
-                    f"$RSDS_ZENOH_CONNECT): {exc.strerror or exc}; start it (rsds up router) "
+                    f"${connect_var}): {exc.strerror or exc}; start it (rsds up router) "
                     "or fix the address")
         if proto == "tls":
             problem = _tls_problem(conf, host, port)

@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--port must be in 1-65535")
     logging.basicConfig(level=getattr(logging, args.log_level.upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("websockets").setLevel(logging.WARNING)  # a line per frame otherwise
     import viser  # slow imports after the arguments are checked
 
     from apps.dashboard.app import Dashboard

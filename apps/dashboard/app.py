@@ -75,8 +75,11 @@ class Dashboard:
 
     def _act(self, what: str, fn) -> None:
         try:
-            self.panels.set_notice(fn())
+            text = fn()
+            log.info("%s: %s", what, text)
+            self.panels.set_notice(text)
         except RSDSError as exc:
+            log.info("%s refused: %s", what, exc)
             self.panels.set_notice(f"{what} refused: {exc}", error=True)
         except Exception as exc:  # a bug must not take the page down
             log.exception("%s failed", what)

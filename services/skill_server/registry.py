@@ -61,7 +61,8 @@ class HostedSkill:
         attractor = model.attractor.detach().cpu().numpy().astype(np.float64)
         try:
             fast = compile_field(model)  # the same maths without autograd (models/fast)
-        except ValueError as exc:  # a model the fast path does not know: serve it with torch
+        except ValueError as exc:  # a model the fast path does not know (SPD: its kernels are
+            # not written yet): serve it with torch, the same maths at ~100x the compute time
             log.warning("skill %r v%s: no fast path (%s); serving with the torch path", name,
                         version, exc)
             fast = None
@@ -107,6 +108,9 @@ class HostedSkill:
             row = next(i for i in range(n_states)
                        if manifold.check_point(xt[i:i + 1], atol=ON_MANIFOLD_ATOL))
         reason = manifold.check_point(torch.from_numpy(x[row:row + 1]), atol=ON_MANIFOLD_ATOL)
+        if self.unit_slices is None:  # SPD: "matrix 0 is not positive definite: ..."
+            raise _invalid(f"state {row} is off {manifold}: "
+                           f"{reason.replace('matrix 0 is', 'the matrix (row-major) is', 1)}")
         raise _invalid(f"state {row} is off {manifold}: {reason} (sphere factors, e.g. a "
                        "quaternion (x, y, z, w), must have unit norm)")
 

@@ -67,10 +67,18 @@ def _goal_at(feed, text: str):
                  if np.allclose(fb["goal"].position, _xyz(text), atol=GOAL_ATOL)), None)
 
 
+def _click(page, *labels: str) -> None:
+    """Click the buttons, in order, without Playwright's wait for animation frames (which a
+    starved software renderer makes seconds apart)."""
+    for label in labels:
+        page.get_by_role("button", name=label, exact=True).dispatch_event("click")
+
+
 def _fill_goal(page, text: str) -> None:
     # viser's label has no input of its own: the field is the one in the label's row
-    page.locator("xpath=//label[text()='Goal xyz (m)']/ancestor::div[.//input][1]//input"
-                 ).fill(text)
+    field = page.locator("xpath=//label[text()='Goal xyz (m)']/ancestor::div[.//input][1]//input")
+    field.fill(text)
+    field.blur()  # a click dispatched while the field still has the focus can be lost
 
 
 def _move_goal(page, text: str) -> str:
@@ -136,13 +144,13 @@ def test_the_page_shows_and_steers_the_cell(processes, zenoh_env):
         assert "refused" in notice and "beyond the reach" in notice, notice
 
         # a goal changed from the page shifts the running execution (seen from the client).
-        # The field is filled before Execute so one click follows it: on a loaded machine each
-        # browser action can take a second, and the run lasts a few.
+        # The field is filled before Execute and both buttons are clicked at once: on a loaded
+        # machine a browser action can take seconds, and the run lasts a few.
         assert "goal set" in _move_goal(page, FAR)
         _fill_goal(page, SHIFTED)
-        page.get_by_role("button", name="Execute").click()
-        page.get_by_role("button", name="Move goal").click()
-        shifted = feed.wait(lambda f: _goal_at(f, SHIFTED), 20, "the shifted goal in feedback")
+        _click(page, "Execute", "Move goal")
+        shifted = feed.wait(lambda f: _goal_at(f, SHIFTED), 20,
+                            f"the shifted goal in feedback ({page.inner_text('#rsds-notices')})")
         _wait_status(page, lambda s: s["goalId"] == shifted["goal_id"]
                      and s["status"] == "succeeded", 60, "the shifted run's convergence")
         assert "shifted" in page.inner_text("#rsds-notices")
@@ -151,8 +159,7 @@ def test_the_page_shows_and_steers_the_cell(processes, zenoh_env):
         # reason shown, and the execution keeps its goal
         assert "goal set" in _move_goal(page, FAR)
         _fill_goal(page, OUTSIDE)
-        page.get_by_role("button", name="Execute").click()
-        page.get_by_role("button", name="Move goal").click()
+        _click(page, "Execute", "Move goal")
         refusal = wait_until(lambda: next((line for line in page.inner_text(
             "#rsds-notices").splitlines() if "keeps its goal" in line), None), 20, 0.1,
             "the refusal of the running shift")

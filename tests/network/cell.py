@@ -19,7 +19,8 @@ SERVICE_CONFIG = REPO / "deploy/service.json5"
 MULTI_HOST_ROUTER = REPO / "deploy/multi-host/router.json5"
 # The rules of deploy/access_control.json5 are written for the default prefix.
 PREFIX = "rsds"
-_CELL_VARS = ("RSDS_ZENOH_LISTEN", "RSDS_ZENOH_CONNECT", "RSDS_ZENOH_USER", "RSDS_ZENOH_PASSWORD",
+_CELL_VARS = ("RSDS_ZENOH_LISTEN", "RSDS_ZENOH_CONNECT", "RSDS_ROUTER_LISTEN",
+              "RSDS_ROUTER_CONNECT", "RSDS_ZENOH_USER", "RSDS_ZENOH_PASSWORD",
               "RSDS_CELL_DIR", "RSDS_ROUTER_CONFIG", "RSDS_ACCESS_CONTROL", "RSDS_ZENOH_CONFIG")
 
 
@@ -39,8 +40,8 @@ def base_env(tmp: Path) -> dict[str, str]:
 
 def router_env(base: dict, cell_dir: Path, listen: list[str], connect: list[str] = (),
                config: Path | None = None) -> dict[str, str]:
-    env = dict(base, RSDS_CELL_DIR=str(cell_dir), RSDS_ZENOH_LISTEN=",".join(listen),
-               RSDS_ZENOH_CONNECT=",".join(connect))
+    env = dict(base, RSDS_CELL_DIR=str(cell_dir), RSDS_ROUTER_LISTEN=",".join(listen),
+               RSDS_ROUTER_CONNECT=",".join(connect))
     if config is not None:
         env["RSDS_ROUTER_CONFIG"] = str(config)
     return env

@@ -48,7 +48,7 @@ def cell(tmp_path_factory):
         envs = {h: host_env(dict(base, RSDS_MODELS=str(tmp / f"models-{h}"),
                                  RSDS_JOBS=str(tmp / "jobs")), secrets / h, LOCAL_PORT)
                 for h in netns.HOSTS}
-        time.sleep(1.0)  # the routers listen before their clients' 10 s connect timeout starts
+        time.sleep(1.0)  # the routers listen before their clients' 5 s connect timeout starts
         services = {"sim": hosts.start("control", ["-m", "apps.cli", "serve", "sim"],
                                        envs["control"], "sim"),
                     "skill_server": hosts.start("skills", ["-m", "apps.cli", "serve",

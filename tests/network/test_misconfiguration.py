@@ -24,7 +24,7 @@ from tests.network.cell import (
 
 pytestmark = pytest.mark.timeout(180)
 
-FAIL_WITHIN = 15.0  # s: the client config gives up after 10 s (deploy/service.json5)
+FAIL_WITHIN = 10.0  # s: the client config gives up after 5 s (deploy/service.json5)
 
 
 @pytest.fixture(scope="module")
