@@ -1,7 +1,8 @@
 """``rsds eval lasa`` and ``rsds eval rlasa``: the command line of the paper's LASA-on-S^2
 study and of the same study on R-LASA (``skills.study``).
 
-    rsds eval lasa [--shapes S ...|all] [--seeds N] [--epochs N] [--subsample K] [--jobs J] --out DIR
+    rsds eval lasa [--shapes S ...|all] [--seeds N] [--epochs N] [--subsample K] [--jobs J]
+                   --out DIR
     rsds eval rlasa --manifold {uq,spd} [the same options, but --radius] --out DIR
 
 It writes to DIR what ``skills.study.run`` writes (results.csv, results.md, the figures and

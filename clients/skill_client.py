@@ -64,6 +64,8 @@ class SkillClient:
     Args:
         endpoint: e.g. ``"tcp/127.0.0.1:7447"``; default from the config file.
         config: path of a json5 Zenoh config; default ``$RSDS_ZENOH_CONFIG`` or the packaged one.
+            In a cell (deploy/service.json5) the client authenticates as identity ``client``:
+            ``$RSDS_CELL_DIR/credentials/client`` or ``$RSDS_ZENOH_USER``/``PASSWORD``.
         prefix: key prefix; default ``$RSDS_PREFIX`` or ``rsds``.
         timeout: default timeout in seconds of every call.
     """

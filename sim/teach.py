@@ -42,7 +42,10 @@ class TeachGains:
                                                      within a few cm when let go
     nullspace_stiffness / _damping  N m/rad, N m s/rad  keeps the posture at entry
     limit_margin / limit_stiffness  rad, N m/rad     the joint-limit spring's reach and rate
-    transition_s                  s                  entry and exit blending time
+    transition_s                  s                  each blend's time (entry; braking and
+                                                     blending on exit)
+    brake_damping / _rotational   N s/m, N m s/rad   the damping that brings the hand to rest
+                                                     before impedance takes over
     """
 
     damping: float = 15.0
@@ -52,6 +55,8 @@ class TeachGains:
     limit_margin: float = 0.1
     limit_stiffness: float = 50.0
     transition_s: float = 0.2
+    brake_damping: float = 100.0
+    brake_rotational_damping: float = 5.0
 
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
@@ -60,9 +65,10 @@ class TeachGains:
 
 
 class TeachPhase(enum.Enum):
-    ENTERING = "entering"
+    ENTERING = "entering"  # impedance -> teach law
     TEACHING = "teaching"
-    LEAVING = "leaving"
+    BRAKING = "braking"  # the guide lets go, the teach damping rises: the hand comes to rest
+    LEAVING = "leaving"  # teach law -> impedance on a reference from the pose reached
     OFF = "off"
 
 
@@ -81,8 +87,6 @@ class TeachMode:
         self.spring = spring or GuideSpring()
         state = robot.state
         self.posture = state.joint_positions.copy()
-        # Impedance holds where the hand is while the laws blend.
-        robot.reference.reset(state.tool_position, state.tool_orientation)
         self._damp = np.repeat([gains.damping, gains.rotational_damping], 3)
         self._ramp_ticks = max(1, int(round(gains.transition_s / robot.time_step)))
         self._phase_tick = 0
@@ -106,12 +110,10 @@ class TeachMode:
         return max(0.0, self.path.duration - (self.robot.sim.time - self._path_t0))
 
     def leave(self) -> None:
-        """Begin blending back to impedance control, holding where the hand is now."""
-        if self.phase in (TeachPhase.LEAVING, TeachPhase.OFF):
+        """Let go: brake the hand to rest, then blend back to impedance control there."""
+        if self.phase in (TeachPhase.BRAKING, TeachPhase.LEAVING, TeachPhase.OFF):
             return
-        state = self.robot.state
-        self.robot.reference.reset(state.tool_position, state.tool_orientation)
-        self.phase = TeachPhase.LEAVING
+        self.phase = TeachPhase.BRAKING
         self._phase_tick = 0
 
     # -- the tick ---------------------------------------------------------------------------
@@ -121,26 +123,39 @@ class TeachMode:
         if self.phase is TeachPhase.OFF:
             raise RuntimeError("teach mode has ended")
         state = robot.state
-        teach = self.torques(state)
+        ramp = s_of(self._phase_tick, self._ramp_ticks)
+        g = self.gains
+        brake = np.repeat([g.brake_damping, g.brake_rotational_damping], 3)
+        if self.phase is TeachPhase.BRAKING:
+            teach = self.torques(state, self._damp + ramp * (brake - self._damp))
+        elif self.phase is TeachPhase.LEAVING:
+            teach = self.torques(state, brake)
+        else:
+            teach = self.torques(state)
         s = self._blend()
-        if s < 1.0:  # impedance on the held reference, unlimited (the limits come once, below)
+        if s < 1.0:  # impedance as in Robot.tick (holding, zero target), blended in
             ref = robot.reference
-            imp = robot.controller.law(state, ref.position, ref.orientation, np.zeros(6))
+            ref.update(np.zeros(6))
+            ref.follow(state.tool_position, state.tool_orientation, robot.follow_window_m,
+                       robot.follow_window_rad)
+            imp = robot.controller.law(state, ref.position, ref.orientation, ref.twist,
+                                       ref.acceleration)
             motor = s * teach + (1.0 - s) * imp
         else:
             motor = teach
-        motor = robot.controller.limit(motor)
-        hand = 1.0 if self.phase is not TeachPhase.LEAVING else 1.0 - s_of(self._phase_tick,
-                                                                           self._ramp_ticks)
-        self.guide_wrench = self._guide_wrench(state) * hand
+        motor = robot.controller.limit(motor)  # the Panda's limits, once
+        hand = {TeachPhase.BRAKING: 1.0 - ramp, TeachPhase.LEAVING: 0.0}.get(self.phase, 1.0)
+        self.guide_wrench = self._guide_wrench(state) * hand if hand > 0 else np.zeros(6)
         robot.sim.step(motor + state.jacobian.T @ self.guide_wrench)
         robot.state = robot.sim.measure()
         self._advance()
         return self.phase
 
-    def torques(self, state) -> np.ndarray:
-        """The teach-mode motor torque law (7,) Nm at `state`, before the Panda's limits."""
+    def torques(self, state, damping: np.ndarray | None = None) -> np.ndarray:
+        """The teach-mode motor torque law (7,) Nm at `state`, before the Panda's limits;
+        `damping` (6,) replaces the teach damping (braking on exit)."""
         g = self.gains
+        damp = self._damp if damping is None else damping
         jac = state.jacobian
         m_inv_jt = np.linalg.solve(state.mass_matrix, jac.T)  # M^-1 J^T
         lam_inv = jac @ m_inv_jt
@@ -151,7 +166,7 @@ class TeachMode:
         posture = g.nullspace_stiffness * (self.posture - state.joint_positions) \
             - g.nullspace_damping * dq
         null = posture - jac.T @ (lam @ (m_inv_jt.T @ posture))
-        return (state.bias_torques - jac.T @ (self._damp * state.tool_twist) + null
+        return (state.bias_torques - jac.T @ (damp * state.tool_twist) + null
                 + self._limit_torques(state.joint_positions, dq))
 
     # -- internals ----------------------------------------------------------------------------
@@ -185,11 +200,14 @@ class TeachMode:
             return
         if self.phase is TeachPhase.ENTERING:
             self.phase = TeachPhase.TEACHING
-        elif self.phase is TeachPhase.LEAVING:
-            self.phase = TeachPhase.OFF
+        elif self.phase is TeachPhase.BRAKING:  # at rest (nearly): impedance from here
+            self.phase = TeachPhase.LEAVING
+            self._phase_tick = 0
             self.path = None
-            state = self.robot.state  # impedance resumes on the pose reached
+            state = self.robot.state
             self.robot.reference.reset(state.tool_position, state.tool_orientation)
+        elif self.phase is TeachPhase.LEAVING:  # Robot.tick goes on with the same reference
+            self.phase = TeachPhase.OFF
             self.robot.teach = None
 
 

@@ -5,7 +5,9 @@
     skills/pose_demos.py  grasp-approach demonstrations on R^3 x S^3 (the shipped pose skill)
     skills/metrics.py     DTWD, velocity MSE, reproductions, stability (docs/metrics.md)
     skills/evaluate.py    one trained model on one LASA skill: training and its metrics
-    skills/study.py       the LASA-on-S^2 study as a library call (``rsds eval lasa``: apps/eval.py)
+    skills/study.py       the LASA and R-LASA studies as a library call (``rsds eval lasa``,
+                          ``rsds eval rlasa``: apps/eval.py); skills/benchmarks.py their data
+    skills/figures_rlasa.py  the R-LASA figures (Log coordinates, frames, ellipses)
     skills/report.py      the study's results.csv and results.md
     skills/figures.py     the study's figures (paper figures 3 to 6)
     skills/pool.py        the study's worker processes, which die with it

@@ -75,8 +75,8 @@ def _strip(ax, rows: list[tuple[str, str, np.ndarray]], spd: bool) -> None:
     ax.set_xlim(-0.6, N_GLYPHS - 0.4)
     ax.set_ylim(-len(rows) + 0.4, 0.6)
     ax.set_aspect("equal")
-    ax.set_xticks(range(N_GLYPHS), ["0"] + [f"{k}/{N_GLYPHS - 1}" for k in range(1, N_GLYPHS - 1)] + ["1"],
-                  fontsize=7)
+    ticks = ["0"] + [f"{k}/{N_GLYPHS - 1}" for k in range(1, N_GLYPHS - 1)] + ["1"]
+    ax.set_xticks(range(N_GLYPHS), ticks, fontsize=7)
     ax.set_yticks([])
     ax.set_xlabel("fraction of the held-out demonstration's duration", fontsize=8)
     for side in ("top", "right", "left"):

@@ -47,8 +47,14 @@ from models import TrainSettings
 
 from . import report
 from .benchmarks import BENCHMARKS, benchmark
-from .evaluate import (GEODESIC, STUDY_METHODS, as_projected, evaluate_model,
-                       geodesic_reference, train_model, trained_kind)
+from .evaluate import (
+    STUDY_METHODS,
+    as_projected,
+    evaluate_model,
+    geodesic_reference,
+    train_model,
+    trained_kind,
+)
 from .figures import plot_metrics
 from .lasa import DEFAULT_RADIUS, DEFAULT_SUBSAMPLE, PAPER_SHAPES
 from .pool import process_pool
@@ -239,7 +245,8 @@ def run(study: Study, *, command: str | None = None, record: dict | None = None)
     elif csv_path.exists():
         csv_path.unlink()
     tasks = _tasks(study, done)
-    print(f"study {study.benchmark}: {len(tasks)} (shape, seed) units, methods {list(study.methods)}, "
+    print(f"study {study.benchmark}: {len(tasks)} (shape, seed) units, methods "
+          f"{list(study.methods)}, "
           f"{study.training.epochs} epochs, subsample {study.subsample}, {study.jobs} job(s) "
           f"-> {study.out}", file=sys.stderr)
     start = time.perf_counter()

@@ -88,6 +88,11 @@ def dexpm(a: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     if h.shape[-1] == 2:
         em, b, _, c = _parts(a)
         return _dexp2(em, b, c, h)
+    return dexpm_block(a, h)
+
+
+def dexpm_block(a: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """``dexpm`` by the block identity, for any n (the reference of the closed form)."""
     n = h.shape[-1]
     a, h = torch.broadcast_tensors(a, h)
     top = torch.cat([a, h], -1)
@@ -115,6 +120,11 @@ def d2expm(a: torch.Tensor, h1: torch.Tensor, h2: torch.Tensor) -> torch.Tensor:
     H2 swapped)."""
     if h1.shape[-1] == 2:
         return _d2exp2(a, h1, h2)
+    return d2expm_block(a, h1, h2)
+
+
+def d2expm_block(a: torch.Tensor, h1: torch.Tensor, h2: torch.Tensor) -> torch.Tensor:
+    """``d2expm`` by the 3 x 3 block identity, for any n (the reference of the closed form)."""
     n = h1.shape[-1]
     a, h1, h2 = torch.broadcast_tensors(a, h1, h2)
     z = torch.zeros_like(a)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import threading
 import time
 
 import numpy as np
@@ -19,6 +20,7 @@ CHROMIUM = "/usr/bin/chromium"  # Debian's chromium package (make test-deps / .c
 CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
 OUT = REPO / "out" / "dashboard"
 START_TIMEOUT = 120  # s: torch, PyBullet and viser import on a shared 2-core machine
+THROTTLE_MS = 250  # ms between two clicks: viser's page drops a message within 50 ms of another
 GOAL_ATOL = 1e-6  # m: a shifted goal arrives as sent
 FAR, SHIFTED, OUTSIDE = "0.35 -0.3 0.45", "0.45 0.25 0.35", "1.5 0 0.3"
 
@@ -57,6 +59,21 @@ def _wait_status(page, predicate, timeout: float, what: str) -> dict:
                       0.1, what)
 
 
+def _watch(predicate, timeout: float) -> threading.Thread:
+    """A thread polling ``predicate`` every 5 ms until true (``.seen``) or ``timeout`` s: a
+    push lasts 0.2 s, shorter than a browser action may take to return on a loaded machine."""
+    def run():
+        deadline = time.monotonic() + timeout
+        while not thread.seen and time.monotonic() < deadline:
+            thread.seen = bool(predicate())
+            time.sleep(0.005)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.seen = False
+    thread.start()
+    return thread
+
+
 def _xyz(text: str) -> list[float]:
     return [float(v) for v in text.split()]
 
@@ -70,7 +87,9 @@ def _goal_at(feed, text: str):
 def _click(page, *labels: str) -> None:
     """Click the buttons, in order, without Playwright's wait for animation frames (which a
     starved software renderer makes seconds apart)."""
-    for label in labels:
+    for i, label in enumerate(labels):
+        if i:  # viser's page sends at most one control message per 50 ms, the newest
+            page.wait_for_timeout(THROTTLE_MS)
         page.get_by_role("button", name=label, exact=True).dispatch_event("click")
 
 
@@ -169,8 +188,10 @@ def test_the_page_shows_and_steers_the_cell(processes, zenoh_env):
         assert np.allclose(feed.feedback(run["goalId"])["goal"].position, _xyz(FAR))
 
         # a push from the page is applied (seen in the simulator's state)
-        page.get_by_role("button", name="Push").click()
-        feed.wait(lambda f: (f.state() or {}).get("wrench_active"), 5, "the push in the state")
+        pushed = _watch(lambda: (feed.state() or {}).get("wrench_active"), 30)
+        _click(page, "Push")
+        pushed.join()
+        assert pushed.seen, "the push never showed in the simulator's state"
 
         # the simulator dies and comes back: the page says so and goes on
         processes.stop(sim)

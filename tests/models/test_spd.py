@@ -264,7 +264,7 @@ def test_closed_form_2x2_exp_matches_block_matrix_exp(scale):
     """SPD(2)'s closed-form e^A, Dexp, D^2exp (models/manifolds/_expm.py) against
     torch.linalg.matrix_exp of the block-triangular matrices, on both sides of the series
     threshold s = r^2 = 1e-2 and at B = 0 exactly (A = m I, R-LASA's goal)."""
-    from models.manifolds._expm import d2expm, dexpm, expm
+    from models.manifolds._expm import d2expm, d2expm_block, dexpm, dexpm_block, expm
 
     gen = _gen(int(scale * 1e4))
 
@@ -275,12 +275,7 @@ def test_closed_form_2x2_exp_matches_block_matrix_exp(scale):
     eye = torch.eye(2, dtype=torch.float64)
     a = scale * sym(40) + torch.randn(40, 1, 1, generator=gen, dtype=torch.float64) * eye
     h1, h2 = sym(40), sym(40)
-    z = torch.zeros_like(a)
-    d1 = torch.linalg.matrix_exp(torch.cat([torch.cat([a, h1], -1), torch.cat([z, a], -1)], -2))
-    big = torch.cat([torch.cat([a, h1, z], -1), torch.cat([z, a, h2], -1),
-                     torch.cat([z, z, a], -1)], -2)
-    t = torch.linalg.matrix_exp(big)[..., :2, 4:]
     scale_ref = torch.linalg.matrix_exp(a).abs().amax((-1, -2), keepdim=True)
-    for got, want in ((expm(a), torch.linalg.matrix_exp(a)), (dexpm(a, h1), d1[..., :2, 2:]),
-                      (d2expm(a, h1, h2), t + t.transpose(-1, -2))):
+    for got, want in ((expm(a), torch.linalg.matrix_exp(a)), (dexpm(a, h1), dexpm_block(a, h1)),
+                      (d2expm(a, h1, h2), d2expm_block(a, h1, h2))):
         assert ((got - want).abs() / scale_ref).max() < 1e-13

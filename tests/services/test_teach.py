@@ -104,3 +104,36 @@ def test_bad_input_names_the_field_and_loses_nothing(client):
     assert len(demo.times) >= 5
     with pytest.raises(InvalidRequest, match="has ended"):
         rec.guide(home)
+
+
+@pytest.mark.timeout(120)
+def test_rsds_teach_records_a_demonstration_file(stack, module_stack, tmp_path):
+    import subprocess
+    import sys
+
+    from services.trainer.demofile import load_demos, read_metadata
+    from tests.conftest import REPO
+
+    env, _ = module_stack
+    stack.reset()
+    start = stack.state()["pose"].as_array()
+    wp = tmp_path / "waypoints.csv"
+    np.savetxt(wp, [start + np.r_[0.05, 0.05, 0, 0, 0, 0, 0],
+                    start + np.r_[0.1, 0.0, -0.05, 0, 0, 0, 0]], delimiter=",")
+    out = tmp_path / "wave.npz"
+    done = subprocess.run([sys.executable, "-m", "apps.cli", "teach", "wave", "--waypoints",
+                           str(wp), "--demos", "2", "--out", str(out)], env=env, cwd=REPO,
+                          capture_output=True, text=True, timeout=110)
+    assert done.returncode == 0, done.stderr[-2000:]
+    manifold, demos = load_demos(out)
+    assert manifold["type"] == "product" and len(demos) == 2
+    for poses, times in demos:  # recordings: poses and times, no velocities
+        assert poses.shape[1] == 7 and times.ndim == 1 and len(times) == len(poses)
+    meta = read_metadata(out)
+    assert meta["robot"] == "panda" and meta["task"] == "wave" and meta["rate_hz"] == 10.0
+    bad = tmp_path / "bad.csv"
+    bad.write_text("1,2,3\n")
+    done = subprocess.run([sys.executable, "-m", "apps.cli", "teach", "x", "--waypoints",
+                           str(bad)], env=env, cwd=REPO, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode != 0 and "7 values" in done.stderr

@@ -78,24 +78,46 @@ def test_recorded_path_follows_the_guide_within_the_spring_lag(taught):
 
 @pytest.mark.timeout(60)
 def test_entry_and_exit_are_smooth(robot):
+    """Entered while impedance holds the robot (still settling from a motion), left while
+    the hand moves, pulled by the guide: the commanded torque (motors) and the total torque
+    (motors and the guide) change by a tenth of the rate limit per tick at most; no jump.
+    (For scale: Ruckig braking the impedance reference from 0.1 m/s steps 0.57 Nm.)"""
     robot.reset()
-    for _ in range(200):
-        robot.tick()
-    start = robot.state.tool_position.copy()
-    previous = robot.controller.torques.copy()
-    steps = []
+    for _ in range(300):
+        robot.tick(np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.3]))  # moving
+    for _ in range(150):
+        robot.tick()  # braking to hold: where a teach session may begin
+    motor, total = [], []
+    previous = robot.controller.torques.copy(), robot.controller.torques.copy()
+
+    def record(guide=np.zeros(6), count=True):
+        nonlocal previous
+        now = robot.controller.torques.copy()
+        with_guide = now + robot.state.jacobian.T @ guide
+        if count:  # entry and exit; not the guide's own start
+            motor.append(np.abs(now - previous[0]).max())
+            total.append(np.abs(with_guide - previous[1]).max())
+        previous = now, with_guide
+
     teach = TeachMode(robot)
-    for _ in range(500):
+    for _ in range(300):
         teach.step()
-        steps.append(np.abs(robot.controller.torques - previous).max())
-        previous = robot.controller.torques.copy()
-    _leave(teach)
-    for _ in range(500):
+        record(teach.guide_wrench)
+    start = robot.state.pose
+    goal = start + np.r_[0.1, 0.1, 0.0, 0, 0, 0, 0]
+    teach.guide(path_through(np.array([start, goal]), SPEED, ANGULAR_SPEED))
+    for _ in range(800):
+        teach.step()
+        record(teach.guide_wrench, count=False)
+    teach.leave()  # mid-motion, pulled by the guide
+    while robot.teach is not None:
+        teach.step()
+        record(teach.guide_wrench)
+    for _ in range(300):
         robot.tick()
-        steps.append(np.abs(robot.controller.torques - previous).max())
-        previous = robot.controller.torques.copy()
-    assert max(steps) < 0.2 * TORQUE_STEP_ATOL, f"torque step {max(steps):.3f} Nm"
-    assert np.linalg.norm(robot.state.tool_position - start) < 1e-3
+        record()
+    assert max(motor) < 0.1 * TORQUE_STEP_ATOL, f"motor torque step {max(motor):.3f} Nm"
+    assert max(total) < 0.1 * TORQUE_STEP_ATOL, f"total torque step {max(total):.3f} Nm"
 
 
 def test_execution_and_teach_exclude_each_other(robot):

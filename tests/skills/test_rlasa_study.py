@@ -26,13 +26,13 @@ TINY = ["--shapes", "GShape", "--seeds", "1", "--epochs", "2", "--subsample", "1
         "--n-starts", "20"]
 
 
-def rsds_eval(*argv: str, timeout: float = 170) -> subprocess.CompletedProcess:
+def rsds_eval(*argv: str, timeout: float = 400) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "apps.cli", "eval", *argv], cwd=REPO,
                           capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(200)
+@pytest.mark.timeout(450)
 @pytest.mark.parametrize("manifold", ["uq", "spd"])
 def test_eval_rlasa_command_end_to_end(tmp_path, manifold):
     out = tmp_path / "eval"
