@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint install bench clean down
+.PHONY: demo test lint install bench clean down browser
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,7 +21,12 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
-test: $(STAMP)
+# The dashboard's browser test drives Debian's Chromium through Playwright (Playwright's own
+# browser download is not used): installed once, about 25 s (needs root, as CI runs).
+browser:
+	@test -x /usr/bin/chromium || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null)
+
+test: $(STAMP) browser
 	MPLBACKEND=Agg $(PY) -m pytest
 
 bench: $(STAMP)

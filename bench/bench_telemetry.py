@@ -5,7 +5,9 @@ meters on the query path, a frame a second) and one with ``RSDS_TELEMETRY=0``; t
 process queries each every 1 ms in alternating 1 s blocks (bench_zenoh_rtt.py's pacing), so
 load from elsewhere on a shared machine falls on both alike, and prints JSON: p50, p99, max
 round trip (ms) of each and the cost of telemetry as a fraction of the median (target <= 2%).
-It also reads one telemetry frame of the server that publishes them, as a check that the
+Beside it, the meters' own cost per query measured in this process (the side-by-side
+difference is within the noise of a shared machine; this one is not). It also reads one
+telemetry frame of the server that publishes them, as a check that the
 meters were on the path measured.
 
     .venv/bin/python bench/bench_telemetry.py [--seconds 20] [--skill geodesic]
@@ -18,6 +20,7 @@ import json
 import subprocess
 import sys
 import tempfile
+import time
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -30,6 +33,7 @@ from clients.telemetry import TelemetryFeed
 from protocol.config import ENV_CONFIG, ENV_PREFIX
 from protocol.telemetry import ENV_TELEMETRY
 from services.launcher import private_env
+from services.telemetry import SkillMeters
 
 
 def _server(stack: ExitStack, telemetry: bool) -> dict:
@@ -50,6 +54,18 @@ def _server(stack: ExitStack, telemetry: bool) -> dict:
 
     stack.callback(stop)
     return env
+
+
+def meter_cost_us(n: int = 200_000) -> float:
+    """What the skill server adds to one query with telemetry on, in this process: the three
+    clock reads and the meter update of `_VelocityWorker._answer` (µs per query)."""
+    meters, clock = SkillMeters(), time.perf_counter
+    start = clock()
+    for _ in range(n):
+        t0 = clock()
+        t1 = clock()
+        meters.skill("geodesic").record(1, t1 - t0, clock() - t0)
+    return (clock() - start) / n * 1e6
 
 
 def main(argv=None) -> int:
@@ -80,6 +96,8 @@ def main(argv=None) -> int:
     on, off = results["telemetry_on"]["p50_ms"], results["telemetry_off"]["p50_ms"]
     results["cost_p50_ms"] = on - off
     results["cost_fraction_of_median"] = (on - off) / off
+    results["meter_cost_us_in_process"] = meter_cost_us()
+    results["meter_cost_fraction_of_median"] = results["meter_cost_us_in_process"] / (off * 1e3)
     results["server_frame"] = frame.frame["skills"].get(args.skill) if frame else None
     results["off_server_published_nothing"] = off_quiet
     results["skill"] = args.skill

@@ -31,6 +31,7 @@ log = logging.getLogger("rsds.dashboard")
 RATE_HZ = 40.0  # robot updates sent to the page (target: 30 frames per second or more)
 SLOW_PERIOD_S = 0.5  # s between two refreshes of the panels
 SKILLS_PERIOD_S = 2.0  # s between two skill-list queries
+DEFAULT_SKILL = "geodesic"  # the built-in skill every server hosts
 STATE_MAX_AGE_S = 1.0  # s: an older state means the simulator is gone
 
 
@@ -246,6 +247,8 @@ class Dashboard:
             self.panels.skill.options = tuple(executable)
             if selected in executable:
                 self.panels.skill.value = selected
+            elif selected not in self._skills and DEFAULT_SKILL in executable:
+                self.panels.skill.value = DEFAULT_SKILL  # the first choice: always hosted
             elif selected in self._skills:
                 self.panels.set_notice(f"skill {selected!r} is no longer hosted; chose "
                                        f"{self.panels.skill.value!r}", error=True)

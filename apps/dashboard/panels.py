@@ -58,9 +58,11 @@ class Panels:
                                              initial_value=30.0)
             self.push = gui.add_button("Push")
         with gui.add_folder("Errors"):
-            empty = np.zeros(0)
+            # two points to start with: the page keeps the x range relative to the data's, which
+            # an empty first series leaves undefined
+            t, zero = np.array([0.0, 0.1]), np.zeros(2)
             self.plot = gui.add_uplot(
-                (empty, empty, empty),
+                (t, zero, zero),
                 (uplot.Series(label="t (s)"),
                  uplot.Series(label="position (mm)", stroke="#d9480f", width=2),
                  uplot.Series(label="orientation (deg)", stroke="#1c7ed6", width=2)),
@@ -98,7 +100,8 @@ class Panels:
         self.telemetry.content = f"<pre id='rsds-telemetry' style='font-size:10px'>{body}</pre>"
 
     def set_errors(self, t: np.ndarray, position_mm: np.ndarray, orientation_deg: np.ndarray):
-        self.plot.data = (t, position_mm, orientation_deg)
+        if len(t) >= 2:  # a run's first moments: keep the previous plot
+            self.plot.data = (t, position_mm, orientation_deg)
 
 
 def _status_html(f: dict) -> str:

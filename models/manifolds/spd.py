@@ -141,8 +141,13 @@ class SPD(Manifold):
 
     # --- helpers --------------------------------------------------------------------------
     def _factor(self, x: torch.Tensor):
-        """(G, G^-1) with X = G G^T, G lower triangular (Cholesky)."""
-        g = torch.linalg.cholesky(_sym(_mat(x, self.n)))
+        """(G, G^-1) with X = G G^T, G lower triangular (Cholesky).  A matrix that is not
+        numerically positive definite (a rollout that ran into the boundary, a NaN) gets a NaN
+        factor instead of an exception, so that the batch goes on and the NaN marks that
+        point, as the other manifolds' verbs do; ``check_point`` says why at a boundary."""
+        g, info = torch.linalg.cholesky_ex(_sym(_mat(x, self.n)))
+        if bool((info != 0).any()):
+            g = torch.where((info != 0)[..., None, None], torch.nan, g)
         eye = torch.eye(self.n, dtype=x.dtype, device=x.device).expand_as(g)
         return g, torch.linalg.solve_triangular(g, eye, upper=False)
 

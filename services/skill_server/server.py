@@ -225,7 +225,10 @@ class _VelocityWorker(QueryWorker):
                     queries.append(query)
             except zenoh.ZError:  # the queryable was undeclared
                 return
-            self._answer(queries)
+            try:
+                self._answer(queries)
+            except Exception:  # a bug here must not stop every later velocity query
+                log.exception("velocity worker: answering %d queries failed", len(queries))
 
     def _answer(self, queries: list) -> None:
         received = time.perf_counter()  # the round trip as the server sees it starts here
@@ -257,10 +260,11 @@ class _VelocityWorker(QueryWorker):
 
     def _fail(self, skill: str | None, query, exc: Exception) -> None:
         error = error_of(exc, query)
+        key = str(query.key_expr)  # read before finish: a dropped query's key raises ZError
         finish(query, error=error)
         if self._meters is not None:
             if skill is None:  # counted under the skill only if the key names a hosted one
-                name = self._server.service.keys.name_at(str(query.key_expr), 1)
+                name = self._server.service.keys.name_at(key, 1)
                 skill = name if self._server.registry.version(name) is not None else None
             self._meters.error(skill, ErrorCode(error[0]).value)
 

@@ -117,6 +117,55 @@ def _timing(samples: list) -> dict:
             "latency_ms_p95": float(np.percentile(latency_ms, 95))}
 
 
+def _execute_converges(page, dashboard) -> dict:
+    """Execute from the page; the page's own status says it converged. Returns the page's
+    timing and the dashboard's CPU share over the run, and writes the screenshot."""
+    page.evaluate(TIMING_JS)
+    cpu0, wall0 = _cpu_seconds(dashboard.pid), time.monotonic()
+    page.get_by_role("button", name="Execute").click()
+    done = _wait_status(page, lambda s: s["status"] == "succeeded", 60, "convergence")
+    cpu = (_cpu_seconds(dashboard.pid) - cpu0) / (time.monotonic() - wall0)
+    timing = _timing(page.evaluate("window.__rsds"))
+    assert float(done["positionError"]) < 0.01, done
+    page.wait_for_timeout(1500)  # the field arrows and the plot of the end
+    close = page.locator("button.mantine-Notification-closeButton")  # "software WebGL"
+    for i in range(close.count()):
+        close.nth(i).click()
+    page.screenshot(path=str(OUT / "dashboard.png"))
+    return {"page": timing, "dashboard_cpu_fraction_of_one_core": cpu}
+
+
+def _goal_shifts_and_refusals(page, feed) -> None:
+    # with no run, a goal outside the workspace is refused with the reason (checked as the
+    # simulator checks it)
+    notice = _move_goal(page, OUTSIDE)
+    assert "refused" in notice and "beyond the reach" in notice, notice
+
+    # a goal changed from the page shifts the running execution (seen from the client).
+    # The field is filled before Execute and both buttons are clicked at once: on a loaded
+    # machine a browser action can take seconds, and the run lasts a few.
+    assert "goal set" in _move_goal(page, FAR)
+    _fill_goal(page, SHIFTED)
+    _click(page, "Execute", "Move goal")
+    shifted = feed.wait(lambda f: _goal_at(f, SHIFTED), 20, "the shifted goal in feedback")
+    _wait_status(page, lambda s: s["goalId"] == shifted["goal_id"]
+                 and s["status"] == "succeeded", 60, "the shifted run's convergence")
+    assert "shifted" in page.inner_text("#rsds-notices")
+
+    # while a run goes, a goal outside the workspace is refused by the simulator with the
+    # reason shown, and the execution keeps its goal
+    assert "goal set" in _move_goal(page, FAR)
+    _fill_goal(page, OUTSIDE)
+    _click(page, "Execute", "Move goal")
+    refusal = wait_until(lambda: next((line for line in page.inner_text(
+        "#rsds-notices").splitlines() if "keeps its goal" in line), None), 20, 0.1,
+        "the refusal of the running shift")
+    assert "beyond the reach" in refusal, refusal
+    run = _wait_status(page, lambda s: s["status"] == "succeeded"
+                       and s["goalId"] != shifted["goal_id"], 60, "the run's convergence")
+    assert np.allclose(feed.feedback(run["goalId"])["goal"].position, _xyz(FAR))
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(420)
 def test_the_page_shows_and_steers_the_cell(processes, zenoh_env):
@@ -142,50 +191,8 @@ def test_the_page_shows_and_steers_the_cell(processes, zenoh_env):
         wait_until(lambda: all(s in page.inner_text("#rsds-skills") for s in ("geodesic", "grasp")),
                    30, 0.2, "the shipped skills in the page")
         _wait_status(page, lambda s: "sim up" in s["text"] and s["stamp"], 30, "sim state shown")
-
-        # executing from the page converges (the page's own status says so)
-        page.evaluate(TIMING_JS)
-        cpu0, wall0 = _cpu_seconds(dashboard.pid), time.monotonic()
-        page.get_by_role("button", name="Execute").click()
-        done = _wait_status(page, lambda s: s["status"] == "succeeded", 60, "convergence")
-        cpu = (_cpu_seconds(dashboard.pid) - cpu0) / (time.monotonic() - wall0)
-        timing = _timing(page.evaluate("window.__rsds"))
-        assert float(done["positionError"]) < 0.01, done
-        page.wait_for_timeout(1500)  # the field arrows and the plot of the end
-        close = page.locator("button.mantine-Notification-closeButton")  # "software WebGL"
-        for i in range(close.count()):
-            close.nth(i).click()
-        page.screenshot(path=str(OUT / "dashboard.png"))
-
-        # a goal outside the workspace is refused with the reason (no run: checked as the
-        # simulator checks it)
-        notice = _move_goal(page, OUTSIDE)
-        assert "refused" in notice and "beyond the reach" in notice, notice
-
-        # a goal changed from the page shifts the running execution (seen from the client).
-        # The field is filled before Execute and both buttons are clicked at once: on a loaded
-        # machine a browser action can take seconds, and the run lasts a few.
-        assert "goal set" in _move_goal(page, FAR)
-        _fill_goal(page, SHIFTED)
-        _click(page, "Execute", "Move goal")
-        shifted = feed.wait(lambda f: _goal_at(f, SHIFTED), 20,
-                            f"the shifted goal in feedback ({page.inner_text('#rsds-notices')})")
-        _wait_status(page, lambda s: s["goalId"] == shifted["goal_id"]
-                     and s["status"] == "succeeded", 60, "the shifted run's convergence")
-        assert "shifted" in page.inner_text("#rsds-notices")
-
-        # while a run goes, a goal outside the workspace is refused by the simulator with the
-        # reason shown, and the execution keeps its goal
-        assert "goal set" in _move_goal(page, FAR)
-        _fill_goal(page, OUTSIDE)
-        _click(page, "Execute", "Move goal")
-        refusal = wait_until(lambda: next((line for line in page.inner_text(
-            "#rsds-notices").splitlines() if "keeps its goal" in line), None), 20, 0.1,
-            "the refusal of the running shift")
-        assert "beyond the reach" in refusal, refusal
-        run = _wait_status(page, lambda s: s["status"] == "succeeded"
-                           and s["goalId"] != shifted["goal_id"], 60, "the run's convergence")
-        assert np.allclose(feed.feedback(run["goalId"])["goal"].position, _xyz(FAR))
+        figures = _execute_converges(page, dashboard)
+        _goal_shifts_and_refusals(page, feed)
 
         # a push from the page is applied (seen in the simulator's state)
         pushed = _watch(lambda: (feed.state() or {}).get("wrench_active"), 30)
@@ -200,10 +207,9 @@ def test_the_page_shows_and_steers_the_cell(processes, zenoh_env):
         _wait_status(page, lambda s: "sim up" in s["text"] and "no state" not in s["text"],
                      START_TIMEOUT, "the simulator shown back")
         browser.close()
-    figures = {"page": timing, "dashboard_cpu_fraction_of_one_core": cpu}
     (OUT / "timing.json").write_text(json.dumps(figures, indent=2))
     print(json.dumps(figures))
     # The targets (30 frames/s, 100 ms) are measured, not asserted (docs/dashboard.md): a
     # loaded 2-core machine starves the browser. These bounds catch a page that stopped.
-    assert timing["frames_per_s"] > 5, figures
-    assert timing["latency_ms_p50"] < 1000, figures
+    assert figures["page"]["frames_per_s"] > 5, figures
+    assert figures["page"]["latency_ms_p50"] < 1000, figures

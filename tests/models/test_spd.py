@@ -279,3 +279,14 @@ def test_closed_form_2x2_exp_matches_block_matrix_exp(scale):
     for got, want in ((expm(a), torch.linalg.matrix_exp(a)), (dexpm(a, h1), dexpm_block(a, h1)),
                       (d2expm(a, h1, h2), d2expm_block(a, h1, h2))):
         assert ((got - want).abs() / scale_ref).max() < 1e-13
+
+
+def test_a_point_off_spd_becomes_nan_not_an_exception():
+    """A rollout that runs into the boundary of SPD (a baseline's) must not stop a batch: the
+    verbs give NaN for that point (the success criterion counts it as failed) and finite
+    values for the others."""
+    m = SPD(2)
+    x = torch.tensor([[1.0, 0.0, 0.0, 1.0], [1.0, 2.0, 2.0, 1.0]], dtype=torch.float64)
+    u = torch.tensor([[0.1, 0.0, 0.0, 0.1]] * 2, dtype=torch.float64)
+    for out in (m.expmap(x, u), m.logmap(x, x[:1].expand_as(x)), m.projx(m.expmap(x, u))):
+        assert torch.isfinite(out[0]).all() and torch.isnan(out[1]).all()

@@ -90,10 +90,10 @@ def test_entry_and_exit_are_smooth(robot):
     motor, total = [], []
     previous = robot.controller.torques.copy(), robot.controller.torques.copy()
 
-    def record(guide=np.zeros(6), count=True):
+    def record(guide=None, count=True):
         nonlocal previous
         now = robot.controller.torques.copy()
-        with_guide = now + robot.state.jacobian.T @ guide
+        with_guide = now if guide is None else now + robot.state.jacobian.T @ guide
         if count:  # entry and exit; not the guide's own start
             motor.append(np.abs(now - previous[0]).max())
             total.append(np.abs(with_guide - previous[1]).max())

@@ -20,10 +20,12 @@ from skills.report import read_rows
 from skills.rlasa import available_shapes, load_rlasa
 
 REPO = Path(__file__).resolve().parents[2]
-# 11 samples per demonstration, 2 epochs, 20 starts: seconds of work per method except the
-# SPD rollouts (RSDS on SPD costs ~80 ms a velocity call whatever the batch)
+# 11 samples per demonstration, 2 epochs, 20 starts: seconds of work per method.  RSDS on
+# SPD is left to tests/models/test_spd.py and the served skill's test: on the torch path a
+# velocity call costs ~80 ms whatever the batch, ~1 minute for the ~650-step success rollouts.
 TINY = ["--shapes", "GShape", "--seeds", "1", "--epochs", "2", "--subsample", "100",
         "--n-starts", "20"]
+METHODS = {"uq": list(STUDY_METHODS), "spd": [m for m in STUDY_METHODS if m != "rsds"]}
 
 
 def rsds_eval(*argv: str, timeout: float = 400) -> subprocess.CompletedProcess:
@@ -36,37 +38,45 @@ def rsds_eval(*argv: str, timeout: float = 400) -> subprocess.CompletedProcess:
 @pytest.mark.parametrize("manifold", ["uq", "spd"])
 def test_eval_rlasa_command_end_to_end(tmp_path, manifold):
     out = tmp_path / "eval"
-    done = rsds_eval("rlasa", "--manifold", manifold, *TINY, "--out", str(out))
+    argv = [*TINY, "--methods", *METHODS[manifold]]
+    done = rsds_eval("rlasa", "--manifold", manifold, *argv, "--out", str(out))
     assert done.returncode == 0, done.stderr
     rows = read_rows(out / "results.csv")
-    assert [(r["shape"], r["method"]) for r in rows] == [("GShape", m) for m in STUDY_METHODS]
+    assert [(r["shape"], r["method"]) for r in rows] == [("GShape", m)
+                                                          for m in METHODS[manifold]]
     for r in rows:
         assert r["error"] == "" and 0.0 <= float(r["success_rate"]) <= 100.0
         assert float(r["dtwd"]) > 0 and float(r["velocity_mse"]) >= 0
     by = {r["method"]: r for r in rows}
     # on-manifold methods stay on it (Exp steps); the geodesic field learns nothing, converges
     for m in ("rsds", "projected_euclidean_flow", "geodesic"):
-        assert float(by[m]["off_manifold"]) < 1e-9, by[m]
+        assert m not in by or float(by[m]["off_manifold"]) < 1e-9, by[m]
     assert float(by["geodesic"]["success_rate"]) == 100.0
     assert float(by["geodesic"]["train_time_s"]) == 0.0
-    assert float(by["rsds"]["success_rate"]) == 100.0  # stable by construction, untrained or not
+    if "rsds" in by:  # stable by construction, trained 2 epochs or not
+        assert float(by["rsds"]["success_rate"]) == 100.0
     table = (out / "results.md").read_text()
     assert ("R-LASA on SPD(2)" if manifold == "spd" else "R-LASA on S³") in table
-    for label in METHOD_LABELS.values():
-        assert f"| GShape | {label} | 1 |" in table and f"| GShape | {label} | 1 |" in done.stdout
-    assert f"Command: `rsds eval rlasa --manifold {manifold} {' '.join(TINY)} --out {out}`" \
+    for m in METHODS[manifold]:
+        line = f"| GShape | {METHOD_LABELS[m]} | 1 |"
+        assert line in table and line in done.stdout
+    assert f"Command: `rsds eval rlasa --manifold {manifold} {' '.join(argv)} --out {out}`" \
         in table
+    kind = "rsds" if "rsds" in by else "euclidean_flow"
     for name in ("fig_paths_GShape.png", "fig_stability_GShape.png", "fig_metrics.png",
-                 "models/GShape_rsds_s0.rsds"):
+                 f"models/GShape_{kind}_s0.rsds"):
         assert (out / name).stat().st_size > 0, name
-    model = load_model(out / "models/GShape_rsds_s0.rsds")
+    model = load_model(out / f"models/GShape_{kind}_s0.rsds")
     skill = load_rlasa("GShape", manifold, subsample=100, unit_goal=True)
     with torch.no_grad():
         v = model.velocity(skill.test_demo[0])
-    assert model.manifold.check_tangent(skill.test_demo[0], v, atol=1e-12) is None
+    if kind == "rsds":
+        assert model.manifold.check_tangent(skill.test_demo[0], v, atol=1e-12) is None
     if manifold == "spd":  # the study runs at the goal I (100 I rescaled, an isometry)
         assert torch.equal(model.attractor, torch.tensor([1.0, 0.0, 0.0, 1.0],
                                                          dtype=torch.float64))
+        with torch.no_grad():  # the projected view's velocities: symmetric, tangent
+            v = geodesic_reference(skill).velocity(skill.test_demo[0])
         mats = v.reshape(-1, 2, 2)
         assert torch.equal(mats, mats.transpose(-1, -2))
     # --shapes all: the 30 shapes of the data (recorded by --summarize, which trains nothing)
