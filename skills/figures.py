@@ -202,8 +202,10 @@ def plot_metrics(rows: list[dict], path, unit: str = "rad") -> None:
         if key != "success_rate":
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="lower left")
-    fig.tight_layout()
+    # above the panels: inside one, the legend hid a low success rate (29%) under it
+    fig.legend(*axes[0].get_legend_handles_labels(), fontsize=8, loc="upper center",
+               ncol=len(methods), frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
