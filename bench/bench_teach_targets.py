@@ -4,8 +4,8 @@
 
 In process (no services): the shipped model, compiled (models/fast), drives the simulated
 Panda through `sim.Executor` (lock-step, a query every 1 ms tick, the default tolerances of
-1 cm and 2 deg). Every start pose is reached by hand guiding (teach mode, then impedance
-holds it). For each skill:
+1 cm and 2 deg). Every start pose is reached from home by hand guiding (teach mode, then
+impedance holds it). For each skill:
 
   demo_starts     from the ten demonstrations' starts (their recorded first poses)
   random_starts   from N starts within 15 cm and 30 deg of a demonstration's start
@@ -44,7 +44,9 @@ HELD_OUT = 9  # make_shipped trains on demonstrations 0-8
 
 
 def place(robot: sim.Robot, pose: np.ndarray) -> np.ndarray:
-    """Guide the hand to `pose` in teach mode and hold it there; the pose reached."""
+    """From home, guide the hand to `pose` in teach mode and hold it there; the pose reached.
+    (From home every time, so a run that ended in an odd posture does not bear on the next.)"""
+    robot.reset()
     mode = sim.TeachMode(robot)
     mode.guide(sim.path_through(np.array([robot.state.pose, pose]), 0.3, 1.2, settle_s=0.6))
     while mode.guide_remaining_s > 0 or mode.phase is sim.TeachPhase.ENTERING:
