@@ -108,7 +108,8 @@ def test_up_detached_serves_restarts_on_crash_and_down_leaves_nothing(zenoh_env,
                     time.sleep(0.2)
             np.testing.assert_allclose(v1, v2)
         logs = rsds(zenoh_env, root, "logs", "skill-server")
-        assert logs.returncode == 0 and "hosting geodesic" in logs.stdout
+        hosting = [line for line in logs.stdout.splitlines() if "hosting " in line]
+        assert logs.returncode == 0 and any("geodesic" in line for line in hosting), logs.stdout
         supervisord = stack.supervisord_pid()
     finally:
         down = rsds(zenoh_env, root, "down")
