@@ -51,9 +51,14 @@ class Gains:
     nullspace_damping: float = 3.0
 
     def __post_init__(self) -> None:
-        for name, value in self.__dict__.items():
-            if not (np.isfinite(value) and value >= 0.0):
-                raise ValueError(f"gain {name} must be finite and >= 0, got {value!r}")
+        check_gains(self, "gain")
+
+
+def check_gains(gains, what: str) -> None:
+    """Every field of a gains dataclass finite and >= 0, or ValueError naming it."""
+    for name, value in gains.__dict__.items():
+        if not (np.isfinite(value) and value >= 0.0):
+            raise ValueError(f"{what} {name} must be finite and >= 0, got {value!r}")
 
 
 class CartesianImpedance:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .guide import GuidePath, GuideSpring, path_through
+from .impedance import check_gains
 from .robot import Robot
 from .world import JOINT_POSITION_LIMITS
 
@@ -59,9 +60,7 @@ class TeachGains:
     brake_rotational_damping: float = 5.0
 
     def __post_init__(self) -> None:
-        for name, value in self.__dict__.items():
-            if not (np.isfinite(value) and value >= 0.0):
-                raise ValueError(f"teach gain {name} must be finite and >= 0, got {value!r}")
+        check_gains(self, "teach gain")
 
 
 class TeachPhase(enum.Enum):

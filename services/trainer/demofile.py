@@ -81,19 +81,25 @@ def load_demos(path: str | os.PathLike) -> tuple[dict, list[tuple[np.ndarray, np
             raise DemoFileError(f"{path}: {exc}") from None
 
 
+def _json_entry(archive, name: str, path: Path) -> dict:
+    """The JSON object held by the 0-d unicode entry ``name``."""
+    raw = archive[name]
+    if raw.dtype.kind != "U" or raw.ndim != 0:
+        raise DemoFileError(f"{path}: '{name}' must be a 0-d unicode array holding JSON")
+    try:
+        value = json.loads(str(raw))
+    except json.JSONDecodeError as exc:
+        raise DemoFileError(f"{path}: '{name}' is not valid JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise DemoFileError(f"{path}: '{name}' must be a JSON object")
+    return value
+
+
 def _read(archive, path: Path):
     names = set(archive.files)
     if "manifold" not in names:
         raise DemoFileError(f"{path}: missing entry 'manifold' (a JSON manifold spec)")
-    raw = archive["manifold"]
-    if raw.dtype.kind != "U" or raw.ndim != 0:
-        raise DemoFileError(f"{path}: 'manifold' must be a 0-d unicode array holding JSON")
-    try:
-        manifold = json.loads(str(raw))
-    except json.JSONDecodeError as exc:
-        raise DemoFileError(f"{path}: 'manifold' is not valid JSON ({exc})") from None
-    if not isinstance(manifold, dict):
-        raise DemoFileError(f"{path}: 'manifold' must be a JSON object")
+    manifold = _json_entry(archive, "manifold", path)
     indices: dict[str, set[int]] = {"positions": set(), "velocities": set(), "times": set()}
     for name in names - {"manifold", "dt", "metadata"}:
         match = _ENTRY.match(name)
@@ -131,13 +137,4 @@ def read_metadata(path: str | os.PathLike) -> dict:
     with np.load(Path(path), allow_pickle=False) as archive:
         if "metadata" not in archive.files:
             return {}
-        raw = archive["metadata"]
-        if raw.dtype.kind != "U" or raw.ndim != 0:
-            raise DemoFileError(f"{path}: 'metadata' must be a 0-d unicode array holding JSON")
-        try:
-            meta = json.loads(str(raw))
-        except json.JSONDecodeError as exc:
-            raise DemoFileError(f"{path}: 'metadata' is not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise DemoFileError(f"{path}: 'metadata' must be a JSON object")
-    return meta
+        return _json_entry(archive, "metadata", path)
