@@ -13,7 +13,6 @@ exception). Imports no torch and no PyBullet.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -79,7 +78,7 @@ class TeachSession:
         return after `hold` s of simulation time."""
         p = as_pose(pose).as_array()
         times = np.array([0.0, float(hold)]) if hold > 0 else np.zeros(1)
-        self._play(np.vstack([p] * len(times)), times, wait)
+        self._play(np.vstack([p] * len(times)), {"times": encode_array(times)}, wait)
 
     def guide_along(self, poses, *, speed: float = 0.1, angular_speed: float = 0.5,
                     settle: float = 0.5, times=None, wait: bool = True) -> float:
@@ -90,13 +89,18 @@ class TeachSession:
         if times is None:
             if not (speed > 0 and angular_speed > 0 and settle >= 0):
                 raise InvalidRequest("speed and angular_speed must be > 0, settle >= 0")
-            w, times = _smooth_path(w, speed, angular_speed, settle)
-        return self._play(w, np.asarray(times, dtype=float).reshape(-1), wait)
+            timing = {"speed": float(speed), "angular_speed": float(angular_speed),
+                      "settle": float(settle)}
+        else:
+            timing = {"times": encode_array(np.asarray(times, dtype=float).reshape(-1))}
+        return self._play(w, timing, wait)
 
-    def _play(self, poses: np.ndarray, times: np.ndarray, wait: bool) -> float:
+    def _play(self, poses: np.ndarray, timing: dict, wait: bool) -> float:
+        """Send a guide: the poses with ``timing``, either their times or the speeds at which
+        the simulator moves through them (``sim.path_through``)."""
         reply = self._transport.request(self._transport.keys.robot(self.robot, "guide"),
                                         {"teach_id": self.id, "poses": encode_array(poses),
-                                         "times": encode_array(times)})
+                                         **timing})
         duration = float(reply["duration"])
         if wait:
             self.wait_guide(timeout=max(10.0, 5 * duration + 10.0))
@@ -147,31 +151,3 @@ def _poses(poses) -> np.ndarray:
         raise InvalidRequest(f"poses[{bad[0]}] orientation is not a unit quaternion "
                              f"(norm {norms[bad[0]]:.6g})")
     return w
-
-
-def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    return 2.0 * math.acos(min(1.0, abs(float(a @ b)) / (np.linalg.norm(a) * np.linalg.norm(b))))
-
-
-def _smooth_path(w: np.ndarray, speed: float, angular_speed: float,
-                 settle: float, samples: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    """Waypoints as a hand moves between them: each leg eased in and out (smoothstep, whose
-    peak speed is 1.5 times its mean), sampled `samples` times; linear in position, the
-    quaternion interpolated and normalised (the service slerps between samples)."""
-    poses, times = [w[0]], [0.0]
-    u = np.linspace(0.0, 1.0, samples + 1)[1:]
-    for a, b in zip(w[:-1], w[1:], strict=True):
-        b = b.copy()
-        if a[3:] @ b[3:] < 0:
-            b[3:] *= -1
-        leg = 1.5 * max(float(np.linalg.norm(b[:3] - a[:3])) / speed,
-                        _angle(a[3:], b[3:]) / angular_speed, 1e-2)
-        for s in u * u * (3.0 - 2.0 * u):
-            p = a + s * (b - a)
-            p[3:] /= np.linalg.norm(p[3:])
-            poses.append(p)
-        times.extend(times[-1] + leg * u)
-    if settle > 0:
-        poses.append(w[-1])
-        times.append(times[-1] + settle)
-    return np.array(poses), np.array(times)

@@ -2,7 +2,9 @@
 
     skills/lasa.py        LASA handwriting on the sphere S^2 (``load_shape``, ``PAPER_SHAPES``)
     skills/rlasa.py       R-LASA: the LASA shapes on S^3 (quaternions) and SPD(2) matrices
-    skills/pose_demos.py  grasp-approach demonstrations on R^3 x S^3 (the shipped pose skill)
+    skills/demoset.py     what the loaders share: DemoSet, Log-map velocities, quaternion signs
+    skills/preprocess.py  recorded poses -> training demonstrations (the trainer, make_shipped)
+    skills/teacher.py     the scripted teacher of the shipped grasp and draw skills
     skills/metrics.py     DTWD, velocity MSE, reproductions, stability (docs/metrics.md)
     skills/evaluate.py    one trained model on one LASA skill: training and its metrics
     skills/study.py       the LASA and R-LASA studies as a library call (``rsds eval lasa``,

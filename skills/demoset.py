@@ -48,6 +48,21 @@ def log_velocities(manifold, positions: torch.Tensor, times: torch.Tensor) -> to
     return v
 
 
+def sign_continuous(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions (T, 4), each negated where it lies off its predecessor's hemisphere:
+    the same rotations as a path on S^3 without antipodal jumps."""
+    q = np.array(q, dtype=float)
+    for i in range(1, len(q)):
+        if q[i] @ q[i - 1] < 0.0:
+            q[i] *= -1.0
+    return q
+
+
+def on_goal_hemisphere(q: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """The whole path of quaternions (T, 4) negated if its end is off ``goal``'s hemisphere."""
+    return -np.asarray(q) if q[-1] @ goal < 0 else np.array(q)
+
+
 def subsample_indices(length: int, every: int) -> np.ndarray:
     """Every ``every``-th index of range(length), always including the last one."""
     idx = np.arange(0, length, every)

@@ -33,7 +33,9 @@ import numpy as np
 import torch
 from scipy.signal import butter, filtfilt
 
-from models.manifolds import manifold_from_spec
+from models.manifolds import manifold_from_spec, pose_manifold
+
+from .demoset import log_velocities, on_goal_hemisphere, sign_continuous
 
 __all__ = ["preprocess", "sign_continuity", "lowpass", "trim_rest", "resample",
            "goal_hemisphere", "shift_to_target", "velocities", "DEFAULTS"]
@@ -59,9 +61,7 @@ def _slerp_rows(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
 def sign_continuity(x: np.ndarray) -> np.ndarray:
     """Poses (T, 7) with each quaternion on the hemisphere of the one before."""
     x = np.array(x, dtype=float)
-    for i in range(1, len(x)):
-        if x[i, 3:] @ x[i - 1, 3:] < 0.0:
-            x[i, 3:] *= -1.0
+    x[:, 3:] = sign_continuous(x[:, 3:])
     return x
 
 
@@ -118,7 +118,9 @@ def resample(t: np.ndarray, x: np.ndarray, rate_hz: float, *,
 
 def goal_hemisphere(x: np.ndarray, goal_q: np.ndarray) -> np.ndarray:
     """The whole demonstration's quaternions negated if its end is off goal_q's hemisphere."""
-    return x * np.r_[np.ones(3), -np.ones(4)] if x[-1, 3:] @ goal_q < 0 else np.array(x)
+    x = np.array(x, dtype=float)
+    x[:, 3:] = on_goal_hemisphere(x[:, 3:], goal_q)
+    return x
 
 
 def shift_to_target(x: np.ndarray, target: np.ndarray, *, pose: bool = True) -> np.ndarray:
@@ -146,11 +148,10 @@ def _multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def velocities(x: np.ndarray, rate_hz: float, manifold) -> np.ndarray:
-    """Log maps between consecutive samples times the rate; the last sample at rest."""
+    """Log maps between consecutive samples at ``rate_hz``; the last sample at rest."""
     xt = torch.as_tensor(np.asarray(x, dtype=np.float64))
-    v = manifold.logmap(xt[:-1], xt[1:]) * rate_hz
-    v = torch.cat([v, torch.zeros(1, xt.shape[1], dtype=v.dtype)])
-    return manifold.proju(xt, v).numpy()
+    times = torch.arange(len(xt), dtype=torch.float64) / rate_hz
+    return manifold.proju(xt, log_velocities(manifold, xt, times)).numpy()
 
 
 def _check_ends(demos: list, target: np.ndarray, pose: bool) -> None:
@@ -169,13 +170,6 @@ def _check_ends(demos: list, target: np.ndarray, pose: bool) -> None:
                                  f"common target (at most {MAX_END_SPREAD[1]} deg)")
 
 
-def _is_pose(spec: dict) -> bool:
-    factors = spec.get("factors") or []
-    return (spec.get("type") == "product" and len(factors) == 2
-            and factors[0] == {"type": "euclidean", "dim": 3}
-            and factors[1] == {"type": "sphere", "dim": 3})
-
-
 def preprocess(recordings, manifold_spec: dict, *, target: np.ndarray | None = None,
                rate_hz: float = DEFAULTS["rate_hz"], cutoff_hz: float = DEFAULTS["cutoff_hz"],
                rest_speed: float = DEFAULTS["rest_speed"]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -187,7 +181,7 @@ def preprocess(recordings, manifold_spec: dict, *, target: np.ndarray | None = N
     """
     manifold = manifold_from_spec(manifold_spec)
     spec = manifold.spec()
-    pose = _is_pose(spec)
+    pose = manifold == pose_manifold()
     if not pose and spec.get("type") != "euclidean":
         raise ValueError(f"demonstrations without velocities need R^n or R3xS3, not "
                          f"{manifold.type_name}; send velocities for this manifold")

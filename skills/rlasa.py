@@ -38,7 +38,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .demoset import DemoSet, check_subsample, held_out_last, log_velocities, subsample_indices
+from .demoset import (
+    DemoSet,
+    check_subsample,
+    held_out_last,
+    log_velocities,
+    on_goal_hemisphere,
+    sign_continuous,
+    subsample_indices,
+)
 from .lasa import PAPER_SHAPES
 
 DATA_DIR = Path(__file__).resolve().parent / "data" / "r-lasa"
@@ -140,18 +148,6 @@ def _raw_demo(path: Path, i: int, demo, manifold: str) -> tuple[np.ndarray, floa
     return points, dt
 
 
-def sign_continuous(q: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """q (T, 4) with signs flipped so that the last sample lies on ``goal``'s hemisphere and
-    each earlier one on its successor's: the path on S^3 has no antipodal jumps."""
-    q = q.copy()
-    if q[-1] @ goal < 0:
-        q[-1] = -q[-1]
-    for t in range(len(q) - 2, -1, -1):
-        if q[t] @ q[t + 1] < 0:
-            q[t] = -q[t]
-    return q
-
-
 @dataclass
 class RLasaSkill(DemoSet):
     """One R-LASA shape on S^3 or SPD(2) (a ``DemoSet``): positions in the manifold's ambient
@@ -205,7 +201,8 @@ def load_rlasa(shape: str, manifold: str = "uq", *, subsample: int = DEFAULT_SUB
     goal_t = torch.as_tensor(goal, dtype=dtype)
     demos, times = [], []
     for i in order:
-        points = sign_continuous(raws[i], goal) if manifold == "uq" else raws[i]
+        points = (on_goal_hemisphere(sign_continuous(raws[i]), goal) if manifold == "uq"
+                  else raws[i])
         idx = subsample_indices(len(points), subsample)
         x = torch.as_tensor(points[idx], dtype=dtype)
         t = torch.as_tensor(idx * dts[i], dtype=dtype)

@@ -1,7 +1,8 @@
 """The simulator's teach action: hand guiding and recording, from start to the demonstration.
 
     robot/<id>/teach              {rate_hz?, task?, clock?} -> {teach_id, status: "accepted"}
-    robot/<id>/guide              {teach_id, pose} or {teach_id, poses, times}
+    robot/<id>/guide              {teach_id, pose}, {teach_id, poses, times} or
+                                  {teach_id, poses, speed, angular_speed?, settle?}
                                   -> {status: "guided", duration}
     robot/<id>/teach/<t>/stop     {} -> the result, carrying the demonstration
     robot/<id>/teach/<t>/cancel   {} -> the result, status canceled (the samples dropped)
@@ -168,28 +169,42 @@ class Teaching:
 
     def _path(self, msg: dict) -> sim.GuidePath:
         if "pose" in msg:
-            poses = _poses(msg["pose"], "pose")
-            times = np.zeros(1)
+            path = sim.GuidePath(self._guide_poses(msg, "pose"), np.zeros(1))
         elif "poses" in msg and "times" in msg:
-            poses = _poses(msg["poses"], "poses")
+            poses = self._guide_poses(msg, "poses")
             times = _array(msg["times"], "times").reshape(-1)
             if len(times) != len(poses):
                 raise _invalid(f"times: {len(times)} values for {len(poses)} poses")
-            if len(times) and (times[-1] > MAX_GUIDE_SECONDS or not np.isfinite(times).all()):
-                raise _invalid(f"times: finite and at most {MAX_GUIDE_SECONDS} s")
+            try:
+                path = sim.GuidePath(poses, times)
+            except ValueError as exc:
+                raise _invalid(f"times: {exc}") from None
+        elif "poses" in msg and "speed" in msg:  # waypoints, moved through as a hand does
+            waypoints = self._guide_poses(msg, "poses")
+            speeds = [get_float(msg, "speed"), get_float(msg, "angular_speed", default=0.5),
+                      get_float(msg, "settle", default=0.5)]
+            if not (speeds[0] > 0 and speeds[1] > 0 and speeds[2] >= 0):
+                raise _invalid("speed and angular_speed must be > 0, settle >= 0")
+            path = sim.path_through(waypoints, *speeds)
         else:
-            raise ProtocolError(ErrorCode.MALFORMED, "guide needs pose, or poses and times")
+            raise ProtocolError(ErrorCode.MALFORMED,
+                                "guide needs pose, poses and times, or poses and speed")
+        if not (np.isfinite(path.times).all() and path.duration <= MAX_GUIDE_SECONDS):
+            raise _invalid(f"times: finite and at most {MAX_GUIDE_SECONDS} s")
+        return path
+
+    @staticmethod
+    def _guide_poses(msg: dict, field: str) -> np.ndarray:
+        """The guide's poses, each a valid pose inside the workspace (named by its field)."""
+        poses = _poses(msg[field], field)
         workspace = sim.Workspace()
         for i, p in enumerate(poses):
-            what = "pose" if "pose" in msg else f"poses[{i}]"
+            what = field if field == "pose" else f"{field}[{i}]"
             try:
                 poses[i] = sim.validate_goal(p, workspace, what)
             except ValueError as exc:
                 raise _invalid(f"guide {exc}") from None
-        try:
-            return sim.GuidePath(poses, times)
-        except ValueError as exc:
-            raise _invalid(f"times: {exc}") from None
+        return poses
 
     # -- the control thread --------------------------------------------------------------------
     def step(self) -> bool:

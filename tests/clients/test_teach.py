@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from clients import Demonstration, InvalidRequest
-from clients.teach import _poses, _smooth_path
+from clients.teach import _poses
 from clients.training import demos_message
 from protocol import decode_array
 
@@ -31,14 +31,3 @@ def test_guide_poses_are_checked_before_they_travel():
         _poses([[0.4, 0, 0.3, *DOWN], [0.4, 0, 0.3, 1, 1, 0, 0]])
     with pytest.raises(InvalidRequest, match="7 per pose"):
         _poses([[0.4, 0, 0.3]])
-
-
-def test_smooth_path_starts_and_stops_at_rest_within_the_speed():
-    a = np.array([0.4, 0.0, 0.3, *DOWN])
-    b = np.array([0.5, 0.1, 0.3, *DOWN])
-    poses, times = _smooth_path(np.array([a, b]), 0.1, 0.5, settle=0.5)
-    speeds = np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1) / np.diff(times)
-    assert speeds.max() <= 0.1 + 1e-9
-    assert speeds[0] < 0.03 and speeds[-2] < 0.03 and speeds[-1] == 0  # eased, then held
-    np.testing.assert_allclose(poses[-1], b)
-    assert times[-1] == pytest.approx(1.5 * np.linalg.norm(b[:3] - a[:3]) / 0.1 + 0.5)

@@ -17,6 +17,7 @@ LAG_SLACK = 0.004  # m beyond the stated steady-state lag, for the start of each
 SPEED = 0.1  # m/s
 ANGULAR_SPEED = 0.5  # rad/s
 BENT = np.array([0.4, -0.5, 0.0, -2.2, 0.0, 1.8, 0.9])  # rad, a posture besides home
+HAND_DOWN = (1.0, 0.0, 0.0, 0.0)  # (x, y, z, w): a half turn about x
 
 
 def _leave(teach: TeachMode) -> None:
@@ -182,3 +183,16 @@ def test_spring_is_bounded_and_path_interpolates():
     np.testing.assert_allclose(twist, [0.5, 0, 0, 0, 0, 0.5], atol=1e-12)
     with pytest.raises(ValueError, match="times"):
         GuidePath(np.array([a, b]), np.array([0.0, 0.0]))
+
+
+def test_a_path_through_waypoints_starts_and_stops_at_rest_within_the_speed():
+    """What `TeachSession.guide_along` asks for: the simulator moves through the waypoints."""
+    a = np.array([0.4, 0.0, 0.3, *HAND_DOWN])
+    b = np.array([0.5, 0.1, 0.3, *HAND_DOWN])
+    path = path_through(np.array([a, b]), 0.1, 0.5, settle_s=0.5)
+    poses, times = path.poses, path.times
+    speeds = np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1) / np.diff(times)
+    assert speeds.max() <= 0.1 + 1e-9
+    assert speeds[0] < 0.03 and speeds[-2] < 0.03 and speeds[-1] == 0  # eased, then held
+    np.testing.assert_allclose(poses[-1], b)
+    assert times[-1] == pytest.approx(1.5 * np.linalg.norm(b[:3] - a[:3]) / 0.1 + 0.5)
