@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from scipy.signal import butter, filtfilt
 
-from models.manifolds import manifold_from_spec, pose_manifold
+from models.manifolds import Sphere, manifold_from_spec, pose_manifold
 
 from .demoset import log_velocities, on_goal_hemisphere, sign_continuous
 
@@ -42,20 +42,17 @@ __all__ = ["preprocess", "sign_continuity", "lowpass", "trim_rest", "resample",
 
 DEFAULTS = {"rate_hz": 10.0, "cutoff_hz": 2.0, "rest_speed": 0.005}
 _MIN_SAMPLES = 2
+_S3 = Sphere(3)
 MAX_END_SPREAD = (0.05, 20.0)  # m, deg: how far a demonstration may end from the target
 
 
 def _slerp_rows(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
-    dot = np.clip(np.sum(q0 * q1, axis=1), -1.0, 1.0)
-    q1 = np.where(dot[:, None] < 0, -q1, q1)
-    dot = np.abs(dot)
-    theta = np.arccos(dot)
-    small = theta < 1e-8
-    sin = np.where(small, 1.0, np.sin(theta))
-    a = np.where(small, 1.0 - s, np.sin((1.0 - s) * theta) / sin)
-    b = np.where(small, s, np.sin(s * theta) / sin)
-    out = a[:, None] * q0 + b[:, None] * q1
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    """Row by row, the rotation a fraction s of the way from q0 to q1 (the shorter arc): the
+    geodesic of S^3, Exp_q0(s Log_q0(q1)), after putting q1 on q0's hemisphere."""
+    q1 = np.where(np.sum(q0 * q1, axis=1)[:, None] < 0, -q1, q1)
+    a, b = torch.as_tensor(q0, dtype=torch.float64), torch.as_tensor(q1, dtype=torch.float64)
+    u = _S3.logmap(a, b) * torch.as_tensor(s, dtype=torch.float64)[:, None]
+    return _S3.expmap(a, u).numpy()
 
 
 def sign_continuity(x: np.ndarray) -> np.ndarray:
