@@ -67,6 +67,7 @@ class Executor:
         self._t0_sim = robot.sim.time
         self._target = np.zeros(6)
         self._asked: SkillQuery | None = None  # the latest query sent; its answer converts back
+        self._asked_frame: GoalFrame | None = None  # the frame _asked was asked in
         self._in_flight = False  # LOCKSTEP: a query whose answer the next step waits for
         self._last_answer_wall: float | None = None
         self._query_sent_wall: float | None = None
@@ -195,7 +196,12 @@ class Executor:
         return pipeline or self._lockstep_answer()
 
     def _submit(self, p: np.ndarray, q: np.ndarray) -> None:
-        self._asked = self._frame.query(p, q)
+        # the lift to S^3 continues from the previous query's, unless a goal shift made a
+        # new frame since (GoalFrame: a per-tick hemisphere choice chatters at a half turn)
+        prev = self._asked
+        near = prev.state[3:] if prev is not None and self._asked_frame is self._frame else None
+        self._asked = self._frame.query(p, q, near)
+        self._asked_frame = self._frame
         self.source.submit(self._asked.state)
 
     def _lockstep_answer(self) -> bool:

@@ -2,7 +2,7 @@
 
 With r = q* ⊗ qg^* a measured tool pose x = (p, q) is asked of the skill as
 
-    p' = p - pg + p*                 q' = s r ⊗ q   (s = ±1 puts q' on q*'s hemisphere)
+    p' = p - pg + p*                 q' = s r ⊗ q   (s = ±1, the lift of q to S^3)
 
 and the skill's answer (v', qdot') at x' is brought back as
 
@@ -10,8 +10,18 @@ and the skill's answer (v', qdot') at x' is brought back as
     twist = (v, 2 vec(qdot ⊗ q^*))
 
 Left multiplication by r is an isometry of S^3 that carries qg to q*, so the skill's
-stability carries over to the goal. Both objects are immutable: a goal shift makes a new
-`GoalFrame`, and a query in flight keeps the `SkillQuery` it was asked with.
+stability carries over to the goal.
+
+The sign s lifts the rotation q (q and -q are one rotation) to a point of S^3, where the skill
+lives. The first query of a frame takes q*'s hemisphere; every later one keeps the lift
+continuous (s such that q' is on the previous q''s hemisphere). Choosing q*'s hemisphere at
+every tick would make the field discontinuous on the hemisphere's boundary (a half turn from
+the goal): a learned field whose path leaves the hemisphere there, as stable fields may, meets
+the mirrored field of the other lift and chatters on the boundary instead of converging. The
+continuous lift follows the skill's own trajectory on S^3, which converges.
+
+Both objects are immutable: a goal shift makes a new `GoalFrame`, and a query in flight keeps
+the `SkillQuery` it was asked with.
 """
 
 from __future__ import annotations
@@ -62,9 +72,13 @@ class GoalFrame:
         object.__setattr__(self, "_r_conj", quat.conjugate(r))
         object.__setattr__(self, "_offset", self.attractor[:3] - self.goal[:3])
 
-    def query(self, position: np.ndarray, orientation: np.ndarray) -> SkillQuery:
-        """The measured tool pose (p (3,), q (4,)) as a state of the skill's frame."""
+    def query(self, position: np.ndarray, orientation: np.ndarray,
+              near: np.ndarray | None = None) -> SkillQuery:
+        """The measured tool pose (p (3,), q (4,)) as a state of the skill's frame, its
+        quaternion on the hemisphere of `near` (4,), the previous state's lifted quaternion
+        in this frame, or of q* when there is none."""
         qs = quat.multiply(self._r, orientation)
-        sign = -1.0 if qs @ self.attractor[3:] < 0.0 else 1.0
+        ref = self.attractor[3:] if near is None else near
+        sign = -1.0 if qs @ ref < 0.0 else 1.0
         return SkillQuery(np.concatenate((position + self._offset, sign * qs)), self._r_conj,
                           sign, orientation.copy())
