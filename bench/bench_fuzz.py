@@ -4,19 +4,23 @@ private stack (skill server, simulator, trainer), over raw Zenoh, not through th
 For each key, N messages from a seeded generator: random bytes, msgpack of the wrong type,
 maps missing fields or with fields of the wrong type, deep and wide maps, arrays with wrong
 dtypes, shapes and byte counts, NaN and Inf, empty and oversized batches, wrong schema
-versions; unknown names are keys of their own. One query in flight at a time; each must get a
+versions; unknown names are keys of their own. The teach keys are fuzzed while a teach
+session records (TEACH_KEYS), and keys that would act on any map get fields that keep each
+message invalid (POISON). One query in flight at a time; each must get a
 reply (an error, or an answer where the key ignores its payload) within 100 ms. Model puts of
 random bytes and truncated model files must leave the served version unchanged. Afterwards
 every service must be alive, answer a valid request, and its resident size is given after a
 warm-up pass (a tenth as many messages) and at the end. Prints JSON.
 
-    .venv/bin/python bench/bench_fuzz.py [--per-key 10000] [--seed 0]
+    nice -n 10 .venv/bin/python bench/bench_fuzz.py [--per-key 10000] [--seed 0]
+    .venv/bin/python bench/bench_fuzz_files.py     # model and demonstration files
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -36,12 +40,45 @@ KEYS = ("skills", "skill/geodesic/velocity", "skill/geodesic/info", "skill/nope/
         "robot/panda/state", "robot/panda/execute", "robot/panda/perturb", "robot/panda/reset",
         "robot/panda/goal/nogoal/result", "robot/panda/goal/nogoal/shift",
         "robot/panda/goal/nogoal/cancel", "train", "train/nojob/progress",
-        "train/nojob/cancel", "store/nope")
+        "train/nojob/cancel", "store/nope", "skill/geodesic/demos", "skill/nope/demos")
+# Keys that act on a map without required fields get a poison that keeps every message
+# invalid (the camera would render an image at its default size for any map).
+POISON = {"robot/panda/camera": lambda rng: {"width": _pick(rng, [np.nan, 0, 1e9, "wide"])}}
 
 
-def bad_message(rng: np.random.Generator) -> bytes:
-    """One generated bad payload (never a valid request of any key that acts on it)."""
+# Keys of a teach session, fuzzed while one records (the session's own stop and cancel are
+# left out: they read no payload, so the first message would end the session). "LIVE" is the
+# session's id. Each has a poison: fields merged into every map, so that no message is a
+# valid request (a start with a valid rate would begin teaching; a guide with a good pose would
+# move the robot).
+TEACH_KEYS = {
+    "robot/panda/teach": lambda rng: {"rate_hz": _pick(rng, [np.nan, np.inf, -1.0, 0.0, 1e6,
+                                                             "fast", [1], True])},
+    "robot/panda/guide": lambda rng: {"teach_id": "LIVE", "pose": _pick(rng, [
+        [np.nan] * 7, [5.0, 5.0, 5.0, 0, 0, 0, 1], [0.5] * 6, "home", {"a": 1}])},
+    "robot/panda/guide#unknown-session": lambda rng: {"teach_id": "nope"},
+    "robot/panda/teach/LIVE/result": None,
+    "robot/panda/teach/nope/stop": None,
+    "robot/panda/teach/nope/cancel": None,
+    "robot/panda/teach/nope/result": None,
+}
+
+
+def _pick(rng, items):
+    return items[int(rng.integers(len(items)))]
+
+
+def bad_message(rng: np.random.Generator, poison: dict | None = None) -> bytes:
+    """One generated bad payload (never a valid request of any key that acts on it); a map
+    gets the ``poison`` fields too."""
     kind = int(rng.integers(9))
+    if poison and kind >= 2:
+        msg = msgpack.unpackb(_bad_message(rng, kind), raw=False, strict_map_key=False)
+        return msgpack.packb({**msg, **poison}) if isinstance(msg, dict) else msgpack.packb(msg)
+    return _bad_message(rng, kind)
+
+
+def _bad_message(rng: np.random.Generator, kind: int) -> bytes:
     if kind == 0:
         return rng.bytes(int(rng.integers(0, 2000)))
     if kind == 1:
@@ -78,11 +115,12 @@ def rss_kib(pid: int) -> int:
     return -1
 
 
-def fuzz_key(session, key: str, n: int, rng) -> dict:
+def fuzz_key(session, key: str, n: int, rng, poison=None) -> dict:
     late, missing, ok, err, worst = 0, 0, 0, 0, 0.0
     for _ in range(n):
+        payload = bad_message(rng, poison(rng) if poison else None)
         t0 = time.perf_counter()
-        replies = list(session.get(key, payload=bad_message(rng), timeout=1.0))
+        replies = list(session.get(key, payload=payload, timeout=1.0))
         dt = time.perf_counter() - t0
         worst = max(worst, dt)
         late += dt > REPLY_BUDGET
@@ -92,6 +130,26 @@ def fuzz_key(session, key: str, n: int, rng) -> dict:
         err += sum(r.err is not None for r in replies)
     return {"messages": n, "ok": ok, "error": err, "no_reply": missing, "over_100ms": late,
             "worst_ms": worst * 1e3}
+
+
+def fuzz_teach(session, n: int, rng) -> dict:
+    """TEACH_KEYS, n messages each, while a teach session (begun and canceled here) records."""
+    from protocol import decode
+
+    (reply,) = session.get("fuzz/robot/panda/teach", payload=encode({"rate_hz": 10.0}),
+                           timeout=10.0)
+    tid = decode(reply.ok.payload.to_bytes())["teach_id"]
+    try:
+        out = {}
+        for label, poison in TEACH_KEYS.items():
+            live = (lambda r, p=poison: {k: tid if v == "LIVE" else v
+                                         for k, v in p(r).items()}) if poison else None
+            key = "fuzz/" + label.split("#")[0].replace("LIVE", tid)
+            out[label] = fuzz_key(session, key, n, rng, live)
+        return out
+    finally:
+        list(session.get(f"fuzz/robot/panda/teach/{tid}/cancel", payload=encode({}),
+                         timeout=10.0))
 
 
 def fuzz_models(session, keys: Keys, n: int, rng) -> int:
@@ -122,19 +180,29 @@ def main() -> int:
                                  stdout=open(logs / f"{c}.log", "wb"), stderr=subprocess.STDOUT)
              for s, c in names.items()}
     keys, rng = Keys("fuzz"), np.random.default_rng(args.seed)
+    load = os.getloadavg()
     try:
         conf = zenoh_config(role="client", path=env["RSDS_ZENOH_CONFIG"])
         with zenoh.open(conf) as session:
             _wait_alive(session, keys, list(names))
-            for k in KEYS:  # warm-up, a tenth as many: first allocations are not a leak
-                fuzz_key(session, f"fuzz/{k}", max(1, args.per_key // 10), rng)
+            warmup = max(1, args.per_key // 10)
+            for k in (*KEYS, *POISON):  # warm-up, a tenth as many: first allocations are no leak
+                fuzz_key(session, f"fuzz/{k}", warmup, rng, POISON.get(k))
+            fuzz_teach(session, warmup, rng)
             before = {s: rss_kib(p.pid) for s, p in procs.items()}
-            per_key = {k: fuzz_key(session, f"fuzz/{k}", args.per_key, rng) for k in KEYS}
+            started = time.perf_counter()
+            per_key = {k: fuzz_key(session, f"fuzz/{k}", args.per_key, rng, POISON.get(k))
+                       for k in (*KEYS, *POISON)}
+            per_key.update(fuzz_teach(session, args.per_key, rng))
             fuzz_models(session, keys, args.per_key, rng)
+            seconds = time.perf_counter() - started
             time.sleep(1.0)
             after = {s: rss_kib(p.pid) for s, p in procs.items()}
             valid = _valid_request(session, keys)
-        print(json.dumps({"logs": str(logs), "per_key": per_key, "rss_kib_before": before,
+        print(json.dumps({"logs": str(logs), "load_average_before": load, "seconds": seconds,
+                          "load_average_after": os.getloadavg(),
+                          "totals": _totals(per_key), "per_key": per_key,
+                          "rss_kib_before": before,
                           "rss_kib_after": after,
                           "alive_after": {s: p.poll() is None for s, p in procs.items()},
                           "valid_request_after": valid}, indent=1))
@@ -142,8 +210,19 @@ def main() -> int:
         for p in procs.values():
             p.terminate()
         for p in procs.values():
-            p.wait(20)
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:  # reported: a service slow to stop is a finding
+                print(f"pid {p.pid} still running 30 s after SIGTERM: killed", file=sys.stderr)
+                p.kill()
+                p.wait(10)
     return 0
+
+
+def _totals(per_key: dict) -> dict:
+    return {"keys": len(per_key), "messages": sum(r["messages"] for r in per_key.values()),
+            **{f: sum(r[f] for r in per_key.values()) for f in ("no_reply", "over_100ms")},
+            "worst_ms": max(r["worst_ms"] for r in per_key.values())}
 
 
 def _wait_alive(session, keys: Keys, services: list[str], timeout: float = 180) -> None:

@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_inference.py [--single-repeats 3000] [--torch-repeats 30]
                                               [--no-cold-compile] [--torch-threads 1]
+                                              [--baseline DIR]
 
 Models: RSDS on S^2 (width 32) and on R^3 x S^3 (width 16), the default chart method
 (4 charts x 8 Euler steps, 3 hidden tanh layers, 20 RBF centres), weights of trained scale.
@@ -13,6 +14,13 @@ Models: RSDS on S^2 (width 32) and on R^3 x S^3 (width 16), the default chart me
                  wall time includes time lost to other processes, CPU time does not).
   compile        numba kernel: load from the on-disk cache in this process, and (unless
                  --no-cold-compile) a cold compile in a subprocess with an empty cache dir.
+  flops          the multiply-adds of the MLP and its Jacobian per query, counted from the
+                 shapes (2 FLOPs each; the manifold steps, tanh and pullback not counted: a
+                 lower bound), the FLOP/s this gives at the fast path's median, and the
+                 machine's peak (cores x GHz x DP FLOPs per cycle from /proc/cpuinfo's flags).
+  baseline       with --baseline DIR: DIR is another copy of the ``models/fast`` package (for
+                 instance an older commit's: ``git show REV:models/fast/X.py`` for each file
+                 into DIR), timed in the same run and interleaved with the current one.
 Both paths are single-threaded unless --torch-threads says otherwise for the training path;
 at N = 10,000 the fast path is also timed with ``velocity(x, threads=2)`` ("fast_threads2",
 wall time only: the work runs on pool threads).
@@ -82,6 +90,22 @@ def time_calls(fn, args_list: list, repeats: int) -> list[float]:
     return out
 
 
+def interleaved(fast, old, singles: list, repeats: int) -> tuple[dict, dict | None]:
+    """Single-state timings of the current fast path and the baseline, call by call
+    alternating, so that both see the same machine load."""
+    if old is None:
+        return stats_us(time_calls(fast.velocity, singles, repeats)), None
+    time_calls(old.velocity, singles, 200)  # warm-up
+    tf, tb = [], []
+    for r in range(repeats):
+        for fn, ts in ((fast.velocity, tf), (old.velocity, tb)):
+            a = singles[r % len(singles)]
+            t = time.perf_counter()
+            fn(a)
+            ts.append(time.perf_counter() - t)
+    return stats_us(tf), stats_us(tb)
+
+
 def throughput(fn, x, repeats: int, cpu: bool = True) -> dict:
     walls, cpus = [], []
     for _ in range(repeats):
@@ -113,19 +137,69 @@ def cold_compile_seconds() -> dict:
     return {k: round(v, 2) for k, v in r.items()}
 
 
-def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int) -> dict:
+def load_baseline(path: str | None):
+    """The compile_field of a copy of the models/fast package at ``path`` (or None)."""
+    if not path:
+        return None
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "baseline_fast", Path(path) / "__init__.py", submodule_search_locations=[path])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["baseline_fast"] = mod
+    spec.loader.exec_module(mod)
+    return mod.compile_field
+
+
+def peak_gflops() -> dict:
+    """Cores x clock x double-precision FLOPs per cycle (2 FMA ports x lanes x 2)."""
+    info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    flags = next((ln.split(":")[1].split() for ln in info.splitlines()
+                  if ln.startswith("flags")), [])
+    mhz = next((float(ln.split(":")[1]) for ln in info.splitlines()
+                if ln.startswith("cpu MHz")), float("nan"))
+    per_cycle = 32 if "avx512f" in flags else 16 if "fma" in flags else 4
+    name = next((ln.split(":")[1].strip() for ln in info.splitlines()
+                 if ln.startswith("model name")), platform.processor())
+    return {"cpu": name, "ghz": round(mhz / 1000, 3), "dp_flops_per_cycle": per_cycle,
+            "peak_gflops_one_core": round(mhz / 1000 * per_cycle, 1)}
+
+
+def mlp_flops(model) -> int:
+    """FLOPs of the MLP and its Jacobian along the d-frame per query (module docstring)."""
+    d = model.flow_manifold.dim
+    ws = [w.shape for w in model.eta.weights]  # (out, in); the first has the t column
+    macs = sum(o * (i - 1 if j == 0 else i) for j, (o, i) in enumerate(ws)) * (1 + d)
+    hp = model.hyper
+    evals = hp["n_charts"] * hp["steps_per_chart"] * (4 if hp["solver"] == "rk4" else 1)
+    return 2 * macs * evals
+
+
+def machine() -> dict:
+    return {"cpus": os.cpu_count(), "loadavg_start": [round(v, 2) for v in os.getloadavg()],
+            "python": platform.python_version(), "torch": torch.__version__,
+            "numpy": np.__version__, "numba": __import__("numba").__version__,
+            "torch_threads": torch.get_num_threads(), "fast_path_threads": 1}
+
+
+def flop_rate(model, median_us: float, machine: dict) -> dict:
+    fl = mlp_flops(model)
+    rate = fl / median_us / 1e3
+    return {"mlp_flops_per_query": fl, "gflops_at_median": round(rate, 2),
+            "fraction_of_peak": round(rate / machine["peak_gflops_one_core"], 4)}
+
+
+def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int,
+         baseline: str | None = None) -> dict:
     torch.set_num_threads(torch_threads)
-    result: dict = {"benchmark": "inference_compute", "machine": {
-        "cpus": os.cpu_count(), "loadavg_start": [round(v, 2) for v in os.getloadavg()],
-        "python": platform.python_version(), "torch": torch.__version__,
-        "numpy": np.__version__, "numba": __import__("numba").__version__,
-        "torch_threads": torch.get_num_threads(), "fast_path_threads": 1}}
-    single, thr, load = {}, {}, {}
+    result: dict = {"benchmark": "inference_compute", "machine": machine()}
+    single, thr, load, flops = {}, {}, {}, {"machine": peak_gflops()}
+    old_compile = load_baseline(baseline)
     for name, (manifold, attractor, width) in CASES.items():
         model = trained_looking(RSDS(manifold, attractor, {"width": width}, seed=1), seed=2)
         t = time.perf_counter()
         fast = compile_field(model)
         load[name] = round(time.perf_counter() - t, 3)
+        old = old_compile(model) if old_compile else None
         gen = torch.Generator().manual_seed(3)
         pool = manifold.random_uniform(10_000, generator=gen, center=model.attractor).numpy()
         singles = [pool[i:i + 1].copy() for i in range(200)]
@@ -139,11 +213,15 @@ def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int
         err = float(np.abs(fast.velocity(pool[:2000]) - slow(torch.from_numpy(pool[:2000]))
                            .numpy()).max())
         time_calls(fast.velocity, singles, 200)  # warm-up
-        f = stats_us(time_calls(fast.velocity, singles, single_repeats))
+        f, b = interleaved(fast, old, singles, single_repeats)
         s = stats_us(time_calls(slow, singles_t, torch_repeats))
         single[name] = {"fast": f, "training_path": s,
                         "speedup_median": round(s["median_us"] / f["median_us"], 1),
                         "max_abs_diff_2000_states": err}
+        if old is not None:
+            single[name]["baseline"] = b
+            single[name]["baseline_over_fast_median"] = round(b["median_us"] / f["median_us"], 2)
+        flops[name] = flop_rate(model, f["median_us"], flops["machine"])
         thr[name] = {}
         for n in BATCH_SIZES:
             xb = pool[:n]
@@ -152,6 +230,8 @@ def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int
             xt = torch.from_numpy(xb)
             thr[name][f"N={n}"] = {"fast": throughput(fast.velocity, xb, reps_fast),
                                    "training_path": throughput(slow, xt, reps_slow)}
+            if old is not None:
+                thr[name][f"N={n}"]["baseline"] = throughput(old.velocity, xb, reps_fast)
             if n == BATCH_SIZES[-1] and (os.cpu_count() or 1) > 1:
                 thr[name][f"N={n}"]["fast_threads2"] = throughput(
                     lambda a, fast=fast: fast.velocity(a, threads=2), xb, reps_fast, cpu=False)
@@ -160,6 +240,7 @@ def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int
                 / thr[name][f"N={n}"]["training_path"]["states_per_s_cpu"], 1)
     result["single_state"] = single
     result["throughput"] = thr
+    result["flops"] = flops
     result["compile"] = {"load_from_cache_s": load}
     if cold:
         result["compile"]["cold_compile"] = cold_compile_seconds()
@@ -173,6 +254,9 @@ if __name__ == "__main__":
     p.add_argument("--torch-repeats", type=int, default=30)
     p.add_argument("--no-cold-compile", action="store_true")
     p.add_argument("--torch-threads", type=int, default=1)
+    p.add_argument("--baseline", default=None,
+                   help="a directory with another copy of the models/fast package to time "
+                        "side by side")
     a = p.parse_args()
     print(json.dumps(main(a.single_repeats, a.torch_repeats, not a.no_cold_compile,
-                          a.torch_threads), indent=2))
+                          a.torch_threads, a.baseline), indent=2))

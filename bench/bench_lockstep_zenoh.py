@@ -3,8 +3,10 @@
 Real-time factor (simulated seconds / wall seconds) of 1 kHz physics + impedance control +
 Ruckig + one velocity query per tick, where the query goes to a real skill server process over
 Zenoh (`RemoteVelocitySource`, as the simulator service does), plain and pipelined (the query
-travels while the physics steps; `ExecutorOptions.pipeline`), beside the same loop with the
-velocity computed in-process (`FunctionSource`), in the same run. Prints JSON.
+travels while the physics steps; `ExecutorOptions.pipeline`, with one query in flight and with
+`pipeline_depth` 2 and 3), beside the same loop with the velocity computed in-process
+(`FunctionSource`), in the same run; also the loop's own CPU per tick (this process, every
+thread). Prints JSON.
 
     .venv/bin/python bench/bench_lockstep_zenoh.py [--ticks 3000] [--repeats 3]
 """
@@ -27,17 +29,19 @@ from sim import Clock, Executor, ExecutorOptions, FunctionSource, Robot, Simulat
 GOAL = np.array([0.45, 0.2, 0.35, 1.0, 0.0, 0.0, 0.0])
 
 
-def run_ticks(robot: Robot, source, attractor, ticks: int, pipeline: bool = False) -> float:
-    """Wall seconds for `ticks` lock-step ticks of one execution (restarted if it converges)."""
-    options = ExecutorOptions(clock=Clock.LOCKSTEP, timeout_s=1e3, record=False, pipeline=pipeline)
+def run_ticks(robot: Robot, source, attractor, ticks: int, depth: int = 0) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of this process) for `ticks` lock-step ticks of one execution
+    (restarted if it converges); ``depth`` queries in flight (0: no pipeline)."""
+    options = ExecutorOptions(clock=Clock.LOCKSTEP, timeout_s=1e3, record=False,
+                              pipeline=depth > 0, pipeline_depth=max(depth, 1))
     robot.reset()
     executor = Executor(robot, source, GOAL, attractor, options=options)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(ticks):
         if executor.step().terminal:
             robot.reset()
             executor = Executor(robot, source, GOAL, attractor, options=options)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def main(argv=None) -> int:
@@ -64,17 +68,19 @@ def main(argv=None) -> int:
         run_ticks(robot, inproc, local.attractor, 300)
         out = {"skill": args.skill, "repeats": args.repeats,
                "realtime_priority": args.realtime_priority if applied else 0}
-        cases = {"zenoh_skill_server": (remote, False),
-                 "zenoh_skill_server_pipelined": (remote, True), "in_process": (inproc, False)}
-        walls = {name: [] for name in cases}
+        cases = {"zenoh_skill_server": (remote, 0), "zenoh_skill_server_pipelined": (remote, 1),
+                 "zenoh_skill_server_pipelined_depth2": (remote, 2),
+                 "zenoh_skill_server_pipelined_depth3": (remote, 3), "in_process": (inproc, 0)}
+        runs = {name: [] for name in cases}
         for _ in range(args.repeats):  # interleaved, so that outside load falls on all alike
-            for name, (source, pipeline) in cases.items():
-                walls[name].append(run_ticks(robot, source, local.attractor, args.ticks, pipeline))
+            for name, (source, depth) in cases.items():
+                runs[name].append(run_ticks(robot, source, local.attractor, args.ticks, depth))
         for name in cases:
-            wall = float(np.median(walls[name]))
-            out[name] = {"ticks": args.ticks, "median_wall_s": wall,
-                         "us_per_tick": wall / args.ticks * 1e6,
-                         "real_time_factor": args.ticks * world.time_step / wall}
+            wall, cpu = np.median(np.array(runs[name]), axis=0)
+            out[name] = {"ticks": args.ticks, "median_wall_s": float(wall),
+                         "us_per_tick": float(wall / args.ticks * 1e6),
+                         "loop_cpu_us_per_tick": float(cpu / args.ticks * 1e6),
+                         "real_time_factor": float(args.ticks * world.time_step / wall)}
     print(json.dumps(out, indent=2))
     return 0
 

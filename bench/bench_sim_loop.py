@@ -8,6 +8,10 @@ Cases (each the best of `repeats` runs of `ticks` ticks, so a busy shared machin
   lockstep_function  Executor, LOCKSTEP, a geodesic-skill query every tick (FunctionSource)
   lockstep_threaded  the same through a worker thread (ThreadedSource): the cost of a hand-over
 real_time_factor = simulated seconds / wall seconds.
+And the idle loop of the simulator service, paced at 1 kHz for --idle-seconds (the median of
+`repeats`, interleaved): the CPU share of one core it costs this process
+  idle_tick          Robot.tick() every period, as the service held before
+  idle_hold          Robot.hold() every period: at rest only the clock steps (docs/sim.md)
 """
 
 from __future__ import annotations
@@ -19,7 +23,15 @@ import time
 
 import numpy as np
 
-from sim import Executor, ExecutorOptions, FunctionSource, Robot, Simulation, ThreadedSource
+from sim import (
+    Executor,
+    ExecutorOptions,
+    FunctionSource,
+    Pacer,
+    Robot,
+    Simulation,
+    ThreadedSource,
+)
 from sim import quaternion as quat
 
 ATTRACTOR = np.concatenate(([0.1, -0.2, 0.3], quat.from_rotation_vector([0.4, -1.0, 2.0])))
@@ -49,7 +61,21 @@ def timed(fn, ticks: int, repeats: int) -> float:
     return best
 
 
-def main(ticks: int, repeats: int) -> dict:
+def idle_share(robot: Robot, step, seconds: float) -> float:
+    """CPU share of one core of this process while `step()` runs paced at 1 kHz."""
+    robot.reset()
+    pacer = Pacer(robot.time_step)
+    for _ in range(300):  # braked to rest first, as an idle simulator is
+        step()
+        pacer.wait()
+    c, t = time.process_time(), time.perf_counter()
+    for _ in range(int(seconds / robot.time_step)):
+        step()
+        pacer.wait()
+    return (time.process_time() - c) / (time.perf_counter() - t)
+
+
+def main(ticks: int, repeats: int, idle_seconds: float = 3.0) -> dict:
     results = {}
     with Simulation() as sim:
         robot = Robot(sim)
@@ -91,6 +117,12 @@ def main(ticks: int, repeats: int) -> dict:
             wall = timed(fn, ticks, repeats)
             results[name] = {"us_per_tick": round(wall / ticks * 1e6, 1),
                              "real_time_factor": round(ticks * dt / wall, 2)}
+        idle = {"idle_tick": [], "idle_hold": []}
+        for _ in range(repeats):
+            idle["idle_tick"].append(idle_share(robot, robot.tick, idle_seconds))
+            idle["idle_hold"].append(idle_share(robot, robot.hold, idle_seconds))
+        for name, shares in idle.items():
+            results[name] = {"cpu_share_of_a_core": round(float(np.median(shares)), 3)}
     return {"benchmark": "sim_loop", "time_step_s": dt, "ticks": ticks, "repeats": repeats,
             "python": platform.python_version(), "machine": platform.machine(),
             "results": results}
@@ -100,5 +132,6 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--idle-seconds", type=float, default=3.0)
     args = parser.parse_args()
-    print(json.dumps(main(args.ticks, args.repeats), indent=2))
+    print(json.dumps(main(args.ticks, args.repeats, args.idle_seconds), indent=2))

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from clients.errors import RequestTimeout
+from clients.errors import RequestTimeout, ServiceUnavailable, SkillNotFound
 from clients.pose import Pose, as_pose
 from clients.transport import Transport
 from protocol import EXECUTION_TERMINAL, ExecutionStatus, decode, decode_array
@@ -68,6 +68,11 @@ class Result:
                    msg.get("model_version"), records)
 
 
+# s without any simulator answering for a goal after which the execution counts as ended with
+# it: longer than a router's reconnection, shorter than anyone would wait on a dead robot.
+SIM_GONE_AFTER = 1.0
+
+
 class Execution:
     """A running skill execution. Made by `SkillClient.execute`; do not build one yourself.
 
@@ -82,6 +87,7 @@ class Execution:
         self._cond = threading.Condition()
         self._feedback: Feedback | None = None
         self._final: dict | None = None
+        self._silent_since: float | None = None  # when the simulator stopped answering
         self.history: list[Feedback] = []
         key = transport.keys.goal(robot, goal_id, "feedback")
         self._sub = transport.session.declare_subscriber(key, self._on_feedback)
@@ -130,16 +136,46 @@ class Execution:
                 self._cond.wait_for(lambda: self._final is not None, 0.25)
                 final = self._final
             if final is None:  # a lost feedback sample must not hang us: ask now and then
-                msg = self._transport.request(key, {})
+                msg = self._poll(key)
                 if msg["status"] in EXECUTION_TERMINAL:
                     final = msg
             if final is not None:
-                if records:
+                if records and not final.get("lost"):
                     final = self._transport.request(key, {"records": True}, timeout=10.0)
                 self.close()
                 return Result.from_msg(final)
             if deadline is not None and time.monotonic() > deadline:
                 raise RequestTimeout(f"execution {self.goal_id} still running after {timeout} s")
+
+    def _poll(self, key: str) -> dict:
+        """The simulator's summary of the goal; once the simulator is gone (nothing answers for
+        SIM_GONE_AFTER s, or a restarted one does not know the goal) an ABORTED end of our own
+        from the last feedback, so that a dead simulator never leaves a caller waiting."""
+        try:
+            msg = self._transport.request(key, {})
+        except (ServiceUnavailable, SkillNotFound) as exc:
+            now = time.monotonic()
+            self._silent_since = self._silent_since or now
+            if isinstance(exc, ServiceUnavailable) and now - self._silent_since < SIM_GONE_AFTER:
+                return {"status": ExecutionStatus.EXECUTING.value}
+            return self._lost(f"the simulator is gone ({exc}); the execution ended with it")
+        self._silent_since = None
+        return msg
+
+    def _lost(self, reason: str) -> dict:
+        fb = self._feedback
+        nan = float("nan")
+        pose = fb.pose.as_array().tolist() if fb else [nan] * 7
+        msg = {"goal_id": self.goal_id, "status": ExecutionStatus.ABORTED.value,
+               "reason": reason, "pose": pose,
+               "position_error": fb.position_error if fb else nan,
+               "orientation_error": fb.orientation_error if fb else nan,
+               "duration": fb.time if fb else nan, "wall_time": nan, "peak_jerk_linear": nan,
+               "peak_jerk_angular": nan, "model_version": fb.model_version if fb else None,
+               "lost": True}
+        with self._cond:
+            self._final = self._final or msg
+        return self._final
 
     def close(self) -> None:
         sub, self._sub = self._sub, None

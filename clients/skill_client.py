@@ -11,18 +11,19 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from clients.errors import InvalidRequest, RSDSError, ServiceUnavailable
+from clients.errors import InvalidRequest, ServiceUnavailable
 from clients.pose import as_pose
 from clients.robot import Execution, state_from_msg
 from clients.teach import TeachSession
 from clients.training import Progress, TrainingJob, demos_message, manifold_spec
-from clients.transport import Transport, check_timeout
+from clients.transport import Transport, VelocityCall, check_timeout
 from protocol import Keys, decode_array, encode_with_array
 from protocol.config import key_prefix, zenoh_config
 from protocol.connect import open_session
 from protocol.keys import check_name
 
 DEFAULT_TIMEOUT = 2.0  # s, for every call unless given
+MAX_CACHED_SKILLS = 256  # skill names whose velocity key and reply head a client keeps
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,7 @@ class SkillInfo:
     attractor: np.ndarray
     kind: str
     metadata: dict
+    demos: int = 0  # demonstrations the server can send (`SkillClient.demonstrations`); 0: none
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,7 @@ class SkillClient:
                                             identity="client"), identity="client")
         self._transport = Transport(session, keys, timeout)
         self._request = self._transport.request
-        self._velocity_keys: dict[str, str] = {}  # skill name -> its velocity key
+        self._velocity_calls: dict[str, VelocityCall] = {}  # skill name -> what its calls reuse
 
     # -- lifetime -----------------------------------------------------------------------
     def __enter__(self) -> "SkillClient":
@@ -125,8 +127,15 @@ class SkillClient:
             manifold_name=msg["manifold_name"], ambient_dim=int(msg["ambient_dim"]),
             dim=int(msg["dim"]),
             attractor=decode_array(msg["attractor"], "attractor").copy(), kind=msg["kind"],
-            metadata=dict(msg.get("metadata", {})),
+            metadata=dict(msg.get("metadata", {})), demos=int(msg.get("demos", 0)),
         )
+
+    def demonstrations(self, name: str, *, timeout: float | None = None) -> list[np.ndarray]:
+        """The positions (T_i, n) of a skill's demonstrations, thinned for drawing, in the
+        skill's frame. `SkillNotFound` when the server does not know them (``info(name).demos``
+        is 0); `ServiceUnavailable` from a server older than the ``demos`` key."""
+        msg = self._request(self.keys.demos(_skill_name(name)), {}, timeout)
+        return [decode_array(d, f"demos[{i}]").copy() for i, d in enumerate(msg["demos"])]
 
     def velocity(self, name: str, x, *, timeout: float | None = None) -> np.ndarray:
         """Desired velocity of skill ``name`` at state(s) ``x``.
@@ -139,19 +148,16 @@ class SkillClient:
     def velocity_with_version(self, name: str, x, *,
                               timeout: float | None = None) -> VersionedVelocity:
         """Like :meth:`velocity`, with the version of the model that computed it (one query)."""
-        key = self._velocity_keys.get(name) if isinstance(name, str) else None
-        if key is None:  # checked once per name: this call may run at 1 kHz
-            key = self.keys.velocity(_skill_name(name))
-            if len(self._velocity_keys) < 256:
-                self._velocity_keys[name] = key
+        call = self._velocity_calls.get(name) if isinstance(name, str) else None
+        if call is None:  # the name is checked once: this call may run at 1 kHz
+            call = VelocityCall(self.keys.velocity(_skill_name(name)))
+            if len(self._velocity_calls) < MAX_CACHED_SKILLS:
+                self._velocity_calls[name] = call
         states = _as_states(x)
-        msg = self._request(key, encode_with_array({}, "x", states), timeout)
-        xdot = decode_array(msg["xdot"], "xdot")
-        if xdot.shape != states.shape:
-            raise RSDSError(f"server answered shape {xdot.shape} for states of shape "
-                            f"{states.shape}")
-        xdot = xdot.reshape(np.shape(x)) if np.ndim(x) == 1 else xdot.copy()
-        return VersionedVelocity(xdot, int(msg["model_version"]))
+        payload = encode_with_array({}, "x", states)
+        reply = self._transport.ask(self._transport.querier(call.key, timeout), payload)
+        xdot, version = call.read(reply, states.shape)
+        return VersionedVelocity(xdot.reshape(np.shape(x)) if np.ndim(x) == 1 else xdot, version)
 
     # -- robot ----------------------------------------------------------------------------
     def execute(self, skill: str, goal, *, timeout: float = 30.0, robot: str = "panda",
@@ -293,6 +299,9 @@ def _floats(values, n: int, what: str) -> list[float]:
 
 
 def _as_states(x) -> np.ndarray:
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.flags.c_contiguous and \
+            0 < x.ndim <= 2:  # the 1 kHz caller's array: no conversion, no copy
+        return x.reshape(1, -1) if x.ndim == 1 else x
     try:
         states = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:

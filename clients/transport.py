@@ -3,15 +3,20 @@
 `Execution` and `TrainingJob` follow what they were made for over the same Zenoh session as
 the client that made them: they are given its `Transport` (never the client itself), which
 sends a query and turns error replies into the client's exceptions, and closes every handle
-still open when the client closes.
+still open when the client closes. `VelocityCall` reads the replies of the 1 kHz velocity query.
 """
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import zenoh
 
 from clients.errors import InvalidRequest, RequestTimeout, RSDSError, ServiceUnavailable, error_for
-from protocol import Keys, decode, encode, parse_error
+from protocol import Keys, ProtocolError, decode, decode_array, encode, parse_error
+
+MAX_QUERIERS = 256  # declared queriers kept per client (one per skill and timeout in use)
 
 
 def check_timeout(timeout) -> float:
@@ -33,6 +38,7 @@ class Transport:
         self.keys = keys
         self.timeout = check_timeout(timeout)
         self._open: set = set()  # executions and jobs holding subscribers, closed with us
+        self._queriers: dict[tuple[str, float], zenoh.Querier] = {}  # (key, timeout) -> querier
 
     def timeout_or_default(self, timeout: float | None) -> float:
         return self.timeout if timeout is None else check_timeout(timeout)
@@ -67,6 +73,34 @@ class Transport:
             raise errors[0]
         raise ServiceUnavailable(f"no service answers {key}")
 
+    def querier(self, key: str, timeout: float | None = None) -> zenoh.Querier:
+        """A querier declared once for ``key`` and its timeout, reused by every later call: a
+        1 kHz loop then skips what ``session.get`` does per call (parsing the key expression,
+        building the query's options, finding the routes)."""
+        timeout = self.timeout_or_default(timeout)
+        querier = self._queriers.get((key, timeout))
+        if querier is None:
+            if len(self._queriers) >= MAX_QUERIERS:  # bounded: a caller cycling keys or timeouts
+                self._queriers.pop(next(iter(self._queriers))).undeclare()
+            querier = self.session.declare_querier(key, target=zenoh.QueryTarget.BEST_MATCHING,
+                                                   timeout=timeout)
+            self._queriers[(key, timeout)] = querier
+        return querier
+
+    def ask(self, querier: zenoh.Querier, payload: bytes) -> bytes:
+        """One query through a declared querier: the first successful reply's payload; an
+        error reply raises the exception for its code (as ``request`` does)."""
+        error = None
+        for reply in querier.get(payload=payload):
+            ok = reply.ok
+            if ok is not None:
+                return ok.payload.to_bytes()
+            if error is None:
+                error = error_for(*parse_error(reply.err.payload.to_bytes()))
+        if error is not None:
+            raise error
+        raise ServiceUnavailable(f"no service answers {querier.key_expr}")
+
     def alive(self, token: str) -> bool:
         """Whether a liveliness token (``keys.alive(...)``) is declared now."""
         replies = self.session.liveliness().get(token, timeout=self.timeout)
@@ -82,5 +116,59 @@ class Transport:
     def close(self) -> None:
         for handle in list(self._open):
             handle.close()  # undeclare callback subscribers first, or the session hangs at exit
+        for querier in self._queriers.values():
+            try:
+                querier.undeclare()
+            except zenoh.ZError:  # the session is already closed: nothing left to undeclare
+                pass
+        self._queriers.clear()
         if not self.session.is_closed():
             self.session.close()
+
+
+class VelocityCall:
+    """What the velocity queries of one skill reuse (`SkillClient.velocity`): its key, and the
+    head of the last reply that was fully decoded and checked (every byte before the data).
+
+    A reply whose bytes start with that head and have its length differs from the checked
+    one only in the data of the velocities, so it is read without decoding it again: the
+    head fixes the schema version, the skill, the model version, the dtype and the shape. A
+    new model version (or shape) gives a new head, which is decoded and checked in full."""
+
+    def __init__(self, key: str):
+        self.key = key
+        self._head = b""
+        self._shape: tuple = ()  # the shape the head was checked for (it holds it)
+        self._version = 0
+
+    def read(self, reply: bytes, shape: tuple) -> tuple[np.ndarray, int]:
+        """(velocities of ``shape``, a writable copy; the model version) of a reply payload."""
+        head = self._head
+        if (shape == self._shape and len(reply) == len(head) + 8 * math.prod(shape)
+                and reply.startswith(head)):
+            xdot = np.frombuffer(reply, np.float64, offset=len(head)).reshape(shape)
+            return xdot.copy(), self._version
+        try:
+            msg = decode(reply, required=("xdot", "model_version"))
+            xdot = decode_array(msg["xdot"], "xdot")
+            version = int(msg["model_version"])
+        except (ProtocolError, TypeError, ValueError) as exc:
+            raise RSDSError(f"unreadable reply from {self.key}: {exc}") from None
+        if xdot.shape != tuple(shape):
+            raise RSDSError(f"server answered shape {xdot.shape} for states of shape {shape}")
+        if xdot.dtype == np.float64 and xdot.size:
+            self._remember(reply, xdot.shape, version)
+        return xdot.copy(), version
+
+    def _remember(self, reply: bytes, shape: tuple, version: int) -> None:
+        """Keep the reply's head if its data is the last field: then the same head with any
+        other data decodes to the same message with only that data changed (checked here)."""
+        nbytes = 8 * math.prod(shape)
+        head = reply[:-nbytes]
+        other = bytes(255 - b for b in reply[-nbytes:])  # differs from the data at every byte
+        try:
+            probe = decode_array(decode(head + other)["xdot"], "xdot")
+        except (ProtocolError, KeyError):
+            return
+        if probe.tobytes() == other:  # the data is the trailing bytes, and all of them
+            self._head, self._shape, self._version = head, tuple(shape), version

@@ -1,6 +1,13 @@
 """The diffeomorphism psi: a neural manifold ODE integrated by the dynamic chart method.
 
-    z' = f(z, t) = proju_z(eta(z, t)),  t in [0, 1],  psi(x) = z(1) with z(0) = x.
+    z' = f(z, t) = T_z(eta(z, t)),  t in [0, 1],  psi(x) = z(1) with z(0) = x.
+
+T_z = ``Manifold.output_tangent_jvp`` reads the MLP's output as a tangent vector at z: the
+paper's proju_z on spheres and Euclidean spaces (whose metric is the embedding's); on SPD the
+output's coordinates are the coefficients in an orthonormal frame of the affine-invariant
+metric at z, so that the flow's Riemannian speed is the network's output norm: with matrix
+entries instead, a step of size e at a matrix with smallest eigenvalue l is a step of about
+e / l in the metric, and training diverged into SPD's boundary (docs/results.md).
 
 Chart i (of ``n_charts``) is centred at the state c where it starts, phi_i = Log_c, and in it
 ``steps_per_chart`` explicit steps of size h = 1 / (n_charts * steps_per_chart) solve the
@@ -96,10 +103,10 @@ def chart_field(m: Manifold, eta: EtaFn, c, w, t, dc, dw, at_centre: bool = Fals
     D Log_c at c is the identity for every c."""
     if at_centre:
         e, de = eta(c, t, dc)
-        return m.proju_jvp(c, e, dc, de)
+        return m.output_tangent_jvp(c, e, dc, de)
     z, dz, cache = m.chart_map_jvp(c, w, dc, dw)
     e, de = eta(z, t, dz)
-    xi, dxi = m.proju_jvp(z, e, dz, de)
+    xi, dxi = m.output_tangent_jvp(z, e, dz, de)
     return m.chart_velocity_jvp(c, w, xi, dc, dw, dxi, cache=cache)
 
 

@@ -110,7 +110,7 @@ def _decode_array(entry: Any, name: str, shape: tuple[int, ...] | None = None,
     if not isinstance(entry, dict) or set(entry) != {"dtype", "shape", "data"}:
         raise ModelFileError(f"{name}: expected an array {{dtype, shape, data}}")
     dt, shp, data = entry["dtype"], entry["shape"], entry["data"]
-    if dt not in _DTYPES:
+    if not isinstance(dt, str) or dt not in _DTYPES:  # a map or list would raise TypeError
         raise ModelFileError(f"{name}: dtype {dt!r} not allowed; valid: {sorted(_DTYPES)}")
     if dtype is not None and dt != dtype:
         raise ModelFileError(f"{name}: dtype {dt} differs from the model's {dtype}")

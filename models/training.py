@@ -2,8 +2,9 @@
 
 Velocity regression (paper section 4.1): minimise the mean squared ambient-coordinate error
 between the model's velocity and the demonstrated one over all (subsampled) samples, full
-batch, Adam (lr 1e-3, x0.1 after 1000 epochs, 2000 epochs by default).  Every setting, with
-its default, range and help, is a field of ``TrainSettings``.
+batch, Adam (lr 1e-3, x0.1 after 1000 epochs, 2000 epochs by default); optionally joined by a
+trajectory loss (``rollout_loss``, ``rollout_weight`` > 0; off by default).  Every setting,
+with its default, range and help, is a field of ``TrainSettings``.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from .demos import common_goal, data_hash, subsample, validate_demos
 from .evaluate import torch_threads
 from .field import kmeans
 from .manifolds import Manifold
+from .rollout_loss import rollout_loss, rollout_windows
 from .rsds import HYPER_SCHEMA, MODEL_KINDS, build_model
 
 __all__ = ["TrainSettings", "train", "validate_demos", "common_goal", "LIBRARY_VERSION"]
@@ -81,6 +83,16 @@ class TrainSettings:
                                  none_means="the median demonstrated speed")
     goal_radius: float | None = _hyper("goal_radius", "radius of the smooth stop at the goal",
                                        default=None, none_means="5% of the data extent")
+    rollout_weight: float = _setting(
+        0.0, number_in(0, 1000.0, open_low=False),
+        "weight of the trajectory loss beside the velocity MSE (0: velocity MSE only)",
+        real=True)
+    rollout_horizon: int = _setting(
+        8, int_in(1, 1000), "samples of a demonstration each trajectory-loss rollout follows")
+    rollout_start: float = _setting(
+        0.5, number_in(0, 0.99, open_low=False),
+        "fraction of the epochs trained on the velocity MSE alone before the trajectory loss "
+        "joins", real=True)
 
     def __post_init__(self):
         if isinstance(self.dtype, torch.dtype):  # torch.float64 is accepted for "float64"
@@ -158,7 +170,11 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
     vs = torch.cat([v for _, v in demos]).to(dtype)
     g = torch.Generator().manual_seed(s.seed)  # k-means first, then the invertibility probe
     model = _initial_model(manifold, goal.to(dtype), extent, xs, vs, s, g)
-    history, stopped = _fit(model, xs, vs, s, progress, callback)
+    windows = None
+    if s.rollout_weight > 0:
+        windows = rollout_windows(manifold, [(x.to(dtype), v.to(dtype)) for x, v in demos],
+                                  s.rollout_horizon, _stride(s.rollout_horizon))
+    history, stopped, parts = _fit(model, xs, vs, windows, s, progress, callback)
     model.eval()
     meta: dict[str, Any] = {
         "method": s.method,
@@ -177,6 +193,10 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         "data_sha256": digest,
         "loss_history": history,
         "final_loss": history[-1] if history else None,
+        "rollout_weight": s.rollout_weight,
+        "rollout_horizon": s.rollout_horizon,
+        "rollout_start": s.rollout_start,
+        **parts,
         "train_time_s": round(time.time() - t_start, 3),
         "created_unix": round(time.time(), 3),
     }
@@ -216,8 +236,33 @@ def _initial_model(manifold, goal, extent, xs, vs, s: TrainSettings, g: torch.Ge
     return model
 
 
-def _fit(model, xs, vs, s: TrainSettings, progress: bool, callback):
-    """Full-batch Adam on the velocity MSE: (loss history, stopped early by the callback)."""
+# Exp-Euler steps per demonstrated interval in the trajectory loss.  With the demonstrated
+# velocities one step of an interval lands exactly on the next sample (v dt = Log), so one is
+# consistent with the velocity MSE; 2 cost twice the time and fitted worse (docs/models.md §10).
+ROLLOUT_SUBSTEPS = 1
+
+
+def _stride(horizon: int) -> int:
+    # windows side by side: every sample is in one window, at the least cost
+    return horizon
+
+
+def _objective(model, xs, vs, windows, weight: float) -> tuple[torch.Tensor, dict]:
+    """The training loss: velocity MSE (+ weight * trajectory loss), and its parts."""
+    velocity = ((model.velocity(xs) - vs) ** 2).mean()
+    if windows is None or weight == 0:
+        return velocity, {"velocity_loss_final": velocity.item()}
+    trajectory = rollout_loss(model, windows, ROLLOUT_SUBSTEPS)
+    return velocity + weight * trajectory, {"velocity_loss_final": velocity.item(),
+                                            "rollout_loss_final": trajectory.item()}
+
+
+def _fit(model, xs, vs, windows, s: TrainSettings, progress: bool, callback):
+    """Full-batch Adam on the velocity MSE, joined after ``rollout_start`` of the epochs by
+    the trajectory loss (``windows``, None: never): (loss history, stopped early by the
+    callback, the last epoch's loss parts)."""
+    first_rollout = int(s.rollout_start * s.epochs)
+    parts: dict = {}
     opt = torch.optim.Adam(model.parameters(), lr=s.lr)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(s.lr_decay_epoch, 1),
                                             gamma=s.lr_decay)
@@ -229,7 +274,8 @@ def _fit(model, xs, vs, s: TrainSettings, progress: bool, callback):
     try:
         for epoch in range(s.epochs):
             opt.zero_grad(set_to_none=True)
-            loss = ((model.velocity(xs) - vs) ** 2).mean()
+            weight = s.rollout_weight if epoch >= first_rollout else 0.0
+            loss, parts = _objective(model, xs, vs, windows, weight)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"training diverged at epoch {epoch} (loss {loss.item()})")
             loss.backward()
@@ -243,11 +289,11 @@ def _fit(model, xs, vs, s: TrainSettings, progress: bool, callback):
                 if epoch % 10 == 0:
                     bar.set_postfix(loss=f"{value:.3g}")
             if callback is not None and callback(epoch, value) is False:
-                return history, True
+                return history, True, parts
     finally:
         if bar is not None:
             bar.close()
-    return history, False
+    return history, False, parts
 
 
 def _check_invertible(model, xs, extent: float, g: torch.Generator) -> float:

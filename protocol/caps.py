@@ -22,6 +22,7 @@ LINK_MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + MIB  # a whole model file and its f
 CAPS: tuple[tuple[str, int], ...] = (
     ("skill/*/velocity", 1 * MIB),     # MAX_BATCH states of up to 7 float64 and the map
     ("skill/*/info", 4 * KIB),
+    ("skill/*/demos", 4 * KIB),
     ("skills", 4 * KIB),
     ("model/*", MAX_PAYLOAD_BYTES),    # an .rsds file (put by the trainer)
     ("store/*", 4 * KIB),

@@ -58,6 +58,12 @@ class Keys:
     def info(self, skill: str) -> str:
         return f"{self.prefix}/skill/{check_name('skill', skill)}/info"
 
+    def demos(self, skill: str) -> str:
+        return f"{self.prefix}/skill/{check_name('skill', skill)}/demos"
+
+    def demos_any(self) -> str:
+        return f"{self.prefix}/skill/*/demos"
+
     def velocity_any(self) -> str:
         return f"{self.prefix}/skill/*/velocity"
 

@@ -40,7 +40,7 @@ def decode_array(obj: Any, field: str = "array") -> np.ndarray:
         raise ProtocolError(ErrorCode.MALFORMED,
                             f"{field}: expected an array map {{dtype, shape, data}}")
     dtype, shape, data = obj.get("dtype"), obj.get("shape"), obj.get("data")
-    if dtype not in _DTYPES:
+    if not isinstance(dtype, str) or dtype not in _DTYPES:  # a map would raise TypeError
         raise ProtocolError(
             ErrorCode.MALFORMED,
             f"{field}: dtype {dtype!r} not allowed; use one of {sorted(_DTYPES)}",

@@ -32,8 +32,12 @@ Handler = Callable[[zenoh.Query], dict]
 
 
 def setup_logging(level: str = "INFO") -> None:
-    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+    """Our loggers (``rsds.*``) at ``level``; libraries at WARNING whatever it is: numba's
+    DEBUG output while compiling the fast path is tens of thousands of lines, and at DEBUG
+    it made a skill server take minutes to start on a loaded machine."""
+    logging.basicConfig(level=logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    log.setLevel(getattr(logging, level.upper(), logging.INFO))
 
 
 def add_realtime_argument(parser) -> None:
@@ -68,13 +72,13 @@ def reply_error(query: zenoh.Query, code: ErrorCode, message: str) -> None:
     query.reply_err(error_payload(code, message), encoding=MSGPACK)
 
 
-def payload_of(query: zenoh.Query) -> bytes:
+def payload_of(query: zenoh.Query, key: str | None = None) -> bytes:
     """The request payload, or ProtocolError when a query carries none or more bytes than its
-    key's cap (protocol/caps.py)."""
-    if query.payload is None:
-        raise ProtocolError(ErrorCode.MALFORMED, "request has no payload (expected a msgpack map)")
+    key's cap (protocol/caps.py). ``key``: ``str(query.key_expr)`` if the caller has it."""
     payload = query.payload
-    check_size(str(query.key_expr), len(payload))  # before copying or decoding it
+    if payload is None:
+        raise ProtocolError(ErrorCode.MALFORMED, "request has no payload (expected a msgpack map)")
+    check_size(key or str(query.key_expr), len(payload))  # before copying or decoding it
     return payload.to_bytes()
 
 

@@ -4,7 +4,7 @@ Pure numpy + pybullet + ruckig; imports neither `services` nor `models`. See doc
 """
 
 from .clock import Pacer
-from .execution import Clock, ExecutionStatus, ExecutorOptions, Feedback
+from .execution import MAX_PIPELINE_DEPTH, Clock, ExecutionStatus, ExecutorOptions, Feedback
 from .executor import Executor
 from .goal import Workspace, validate_goal
 from .guide import GuidePath, GuideSpring, path_through
@@ -33,6 +33,7 @@ __all__ = [
     "VelocitySource",
     "FunctionSource",
     "ThreadedSource",
+    "MAX_PIPELINE_DEPTH",
     "Pacer",
     "validate_goal",
     "HOME_JOINTS",

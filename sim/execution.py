@@ -10,7 +10,9 @@ import numpy as np
 
 from .goal import Workspace
 
-__all__ = ["ExecutionStatus", "Clock", "ExecutorOptions", "Feedback"]
+__all__ = ["ExecutionStatus", "Clock", "ExecutorOptions", "Feedback", "MAX_PIPELINE_DEPTH"]
+
+MAX_PIPELINE_DEPTH = 4  # queries in flight at once (a remote source keeps that many)
 
 
 class ExecutionStatus(enum.Enum):
@@ -46,6 +48,10 @@ class ExecutorOptions:
     # lags the state by one query period (1 ms, a real robot's bus has as much) and a tick
     # costs max(physics, round trip) instead of their sum; still reproducible.
     pipeline: bool = False
+    # LOCKSTEP with pipeline: how many queries travel at once (the command lags the state by
+    # as many query periods). 2 hides a round trip up to twice the physics' tick: the tick
+    # costs max(physics, round trip / depth). A source answers them in order (`poll_next`).
+    pipeline_depth: int = 1
     stale_after_s: float = 0.05  # s wall; REALTIME: target twist -> 0 (and query re-sent)
     abort_after_s: float = 1.0  # s wall; REALTIME: no answer this long -> ABORTED
     record: bool = True  # keep per-tick records
@@ -63,6 +69,10 @@ class ExecutorOptions:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if not (isinstance(self.pipeline_depth, int) and 1 <= self.pipeline_depth
+                <= MAX_PIPELINE_DEPTH):
+            raise ValueError(f"pipeline_depth must be an integer in [1, {MAX_PIPELINE_DEPTH}], "
+                             f"got {self.pipeline_depth!r}")
         if self.abort_after_s < self.stale_after_s:
             raise ValueError("abort_after_s must be >= stale_after_s")
 

@@ -22,6 +22,7 @@ Threading: `step()`/`run()` belong to the control thread (they call PyBullet); `
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -57,6 +58,9 @@ class Executor:
         self._frame = GoalFrame(validate_goal(attractor, None, "attractor"),
                                 validate_goal(goal, options.workspace))
         self._realtime = options.clock is Clock.REALTIME
+        if options.pipeline and options.pipeline_depth > 1 and not hasattr(source, "poll_next"):
+            raise ValueError(f"pipeline_depth {options.pipeline_depth} needs a source that "
+                             "answers in order (poll_next); this one keeps only the newest")
         self._query_every = max(1, int(round(options.query_period_s / robot.time_step)))
         self._lock = threading.Lock()
         self._pending_goal: np.ndarray | None = None
@@ -68,7 +72,8 @@ class Executor:
         self._target = np.zeros(6)
         self._asked: SkillQuery | None = None  # the latest query sent; its answer converts back
         self._asked_frame: GoalFrame | None = None  # the frame _asked was asked in
-        self._in_flight = False  # LOCKSTEP: a query whose answer the next step waits for
+        # LOCKSTEP: the queries whose answers later steps wait for, oldest first
+        self._in_flight: collections.deque[SkillQuery] = collections.deque()
         self._last_answer_wall: float | None = None
         self._query_sent_wall: float | None = None
         self._answers = 0
@@ -108,6 +113,12 @@ class Executor:
     def records(self) -> Records:
         """Per-tick records (empty arrays if `options.record` is False)."""
         return (self._recorder or Recorder(0)).records()
+
+    def release_records(self) -> Records:
+        """The records, which the executor then forgets (empty from now on): an ended
+        execution kept for its result need not hold its 1 kHz buffers (about 1 MB a run)."""
+        records, self._recorder = self.records(), None
+        return records
 
     @property
     def peak_jerk(self) -> tuple[float, float]:
@@ -189,10 +200,11 @@ class Executor:
         if self.ticks % self._query_every != 0:
             return True
         pipeline = self.options.pipeline
-        if pipeline and self._in_flight and not self._lockstep_answer():
-            return False  # the answer to the previous query tick's state did not come
+        if (pipeline and len(self._in_flight) >= self.options.pipeline_depth
+                and not self._lockstep_answer()):
+            return False  # the answer to an earlier query tick's state did not come
         self._submit(p, q)
-        self._in_flight = True
+        self._in_flight.append(self._asked)
         return pipeline or self._lockstep_answer()
 
     def _submit(self, p: np.ndarray, q: np.ndarray) -> None:
@@ -206,15 +218,19 @@ class Executor:
 
     def _lockstep_answer(self) -> bool:
         """Wait for the answer of the query in flight and take it; False if the run ended."""
-        self._in_flight = False
-        answer = self.source.poll(self.options.lockstep_answer_timeout_s)
+        asked = self._in_flight.popleft()
+        timeout = self.options.lockstep_answer_timeout_s
+        # one query in flight: its answer is the newest; several: take them in order, so that
+        # the run does not depend on when each arrived (reproducible)
+        answer = (self.source.poll(timeout) if not self._in_flight
+                  else self.source.poll_next(timeout))
         if answer is None:
             self._finish(ExecutionStatus.ABORTED,
                          f"no velocity answer within {self.options.lockstep_answer_timeout_s} s")
             return False
-        return self._accept(answer)
+        return self._accept(answer, asked)
 
-    def _accept(self, answer: np.ndarray) -> bool:
+    def _accept(self, answer: np.ndarray, asked: SkillQuery | None = None) -> bool:
         """Turn a skill-frame velocity (7,) into the target twist; False (ABORTED) if malformed."""
         a = np.asarray(answer, dtype=float)
         if a.shape != (7,) or not np.all(np.isfinite(a)):
@@ -222,7 +238,7 @@ class Executor:
                          f"velocity source answered an invalid velocity (shape {a.shape}, "
                          f"finite {bool(np.all(np.isfinite(a)))})")
             return False
-        self._target = self._asked.twist(a)
+        self._target = (asked or self._asked).twist(a)
         self._answers += 1
         return True
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 
 from . import quaternion as quat
 from .world import JOINT_TORQUE_LIMITS, JOINT_TORQUE_RATE_LIMIT, RobotState
@@ -30,6 +31,22 @@ from .world import JOINT_TORQUE_LIMITS, JOINT_TORQUE_RATE_LIMIT, RobotState
 __all__ = ["Gains", "CartesianImpedance"]
 
 _NULLSPACE_DAMPING = 1e-6  # m^2, added to the diagonal of J J^T
+
+
+# LAPACK directly: numpy.linalg's checks and conversions cost 3-4x the 7x7 arithmetic itself,
+# every tick (solve 9 us -> 2 us, eigh 14 us -> 7 us). Both matrices are symmetric positive
+# definite (a mass matrix; J M^-1 J^T and J J^T plus a damping); numpy's general routines
+# answer where LAPACK reports otherwise (never seen: they raise with the reason).
+def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a^-1 b for a symmetric positive definite a (Cholesky)."""
+    _, x, info = lapack.dposv(a, b)
+    return x if info == 0 else np.linalg.solve(a, b)
+
+
+def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and orthonormal eigenvectors (columns) of a symmetric a."""
+    w, v, info = lapack.dsyevd(a)
+    return (w, v) if info == 0 else np.linalg.eigh(a)
 
 
 @dataclass(frozen=True)
@@ -110,9 +127,9 @@ class CartesianImpedance:
         e[3:] = quat.to_rotation_vector(quat.multiply(q, quat.conjugate(ref_orientation)))
         jac = state.jacobian
         jt = jac.T
-        lam_inv = jac @ np.linalg.solve(state.mass_matrix, jt)  # J M^-1 J^T = Λ^-1
+        lam_inv = jac @ _spd_solve(state.mass_matrix, jt)  # J M^-1 J^T = Λ^-1
         lam_inv.flat[::7] += _NULLSPACE_DAMPING  # bounds Λ at singularities
-        w, v = np.linalg.eigh(lam_inv)
+        w, v = _eigh(lam_inv)
         sqrt_lam = (v / np.sqrt(w)) @ v.T  # Λ^½
         ks = self._sqrt_k
         damping = self.gains.damping_ratio * (sqrt_lam * ks + ks[:, None] * sqrt_lam)
@@ -122,7 +139,7 @@ class CartesianImpedance:
         # J^T pinv(J^T) = J^T (J J^T)^-1 J; the tiny damping keeps it defined at singularities.
         jjt = jac @ jt
         jjt.flat[::7] += _NULLSPACE_DAMPING
-        null = self._eye7 - jt @ np.linalg.solve(jjt, jac)
+        null = self._eye7 - jt @ _spd_solve(jjt, jac)
         g = self.gains
         dq = state.joint_velocities
         posture = g.nullspace_stiffness * (self.home_joints - state.joint_positions) \

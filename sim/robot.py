@@ -1,10 +1,13 @@
 """One control tick = measure, advance the Ruckig reference, impedance torque, one physics step.
 
 `Robot` composes a `Simulation`, a `TwistReference` and a `CartesianImpedance`. With no
-execution running, `tick()` (zero target twist) holds the robot where its reference is.
+execution running, `hold()` holds the robot where its reference is: a `tick()` with zero
+target twist, until the robot is at rest, and then only the clock's step (see `hold`).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -15,6 +18,11 @@ from .world import HOME_JOINTS, RobotState, Simulation
 __all__ = ["Robot"]
 
 _ZERO_TWIST = np.zeros(6)
+# At rest: every joint slower than this (rad/s) for REST_TICKS ticks in a row, with the
+# reference at rest and no push. 1e-4 rad/s moves the tool < 0.1 um per tick; held that long
+# it also bounds what is left of the holding law's force (a = dq/dt < 1e-3 rad/s^2).
+REST_JOINT_SPEED = 1e-4  # rad/s
+REST_TICKS = 100
 _DEFAULT_GAINS = Gains()  # frozen dataclasses, so one instance serves every default
 _DEFAULT_LIMITS = Limits()
 
@@ -40,6 +48,8 @@ class Robot:
         self.follow_window_rad = float(follow_window_rad)
         self.state: RobotState = sim.measure()
         self.teach = None  # the `sim.teach.TeachMode` while one is on: it owns the ticks then
+        self._still = 0  # ticks in a row that found the robot at rest (see `hold`)
+        self._still_state = None  # the state those ticks left; any other step replaces it
         self.reset(self.home_joints)
 
     @property
@@ -60,6 +70,7 @@ class Robot:
         self.state = self.sim.measure()
         self.reference.reset(self.state.tool_position, self.state.tool_orientation)
         self.controller.reset(self.state)
+        self._still = 0
         return self.state
 
     def tick(self, target_twist: np.ndarray = _ZERO_TWIST) -> ReferenceStatus:
@@ -81,7 +92,32 @@ class Robot:
                                       ref.acceleration)
         self.sim.step(tau)
         self.state = self.sim.measure()
+        self._still = 0  # only `hold` counts the ticks at rest (a tick toward a twist ends it)
         return status
+
+    def hold(self) -> bool:
+        """One control period holding the robot where its reference is (zero target twist).
+
+        Once the robot has been at rest for `REST_TICKS` ticks in a row (`REST_JOINT_SPEED`,
+        the reference at rest) and nothing pushes it, only the simulation clock advances: the
+        physics step of a body at rest under its holding law changes nothing, and it is what
+        an idle simulator spends its core on. A push, a tick toward a target, teach mode or a
+        reset ends the rest. Returns True if the physics stepped.
+        """
+        if (self._still >= REST_TICKS and self._still_state is self.state
+                and not self.sim.wrench_active and self.teach is None):
+            self.sim.skip_step()
+            self.state = self._still_state = replace(self.state, time=self.sim.time)
+            return False
+        # counted on from the last hold only if nothing else moved the robot since
+        still = self._still if self._still_state is self.state else 0
+        self.tick()
+        ref, state = self.reference, self.state
+        at_rest = (not ref.twist.any() and not ref.acceleration.any()
+                   and abs(state.joint_velocities).max() < REST_JOINT_SPEED)
+        self._still = still + 1 if at_rest else 0
+        self._still_state = state
+        return True
 
     def track(self, ref_position: np.ndarray, ref_orientation: np.ndarray,
               ref_twist: np.ndarray, ref_acceleration: np.ndarray | None = None) -> RobotState:

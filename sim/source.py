@@ -12,6 +12,9 @@ The protocol has two calls so that a blocking function and an asynchronous netwo
                         is pending may supersede it (only the newest answer matters).
     poll(timeout)       the newest answer that arrived since the last poll, or None; waits
                         up to `timeout` seconds (0: never blocks) for one to arrive.
+    poll_next(timeout)  (for a pipelined lock-step loop with several queries in flight) the
+                        answer to the oldest query not yet answered, in the order they were
+                        submitted, or None if it did not come within `timeout` seconds.
 
 The executor calls both from its own thread only; give each execution its own source (or
 drain it first), since an answer left over from an earlier execution would be taken as new.
@@ -21,11 +24,14 @@ its hand-over (see `ThreadedSource`).
 
 from __future__ import annotations
 
+import collections
 import queue
 import threading
 from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
+
+from .execution import MAX_PIPELINE_DEPTH
 
 __all__ = ["VelocitySource", "FunctionSource", "ThreadedSource"]
 
@@ -40,20 +46,27 @@ class VelocitySource(Protocol):
 
 
 class FunctionSource:
-    """In-process, blocking: `submit` evaluates `fn(x)` at once, `poll` hands the result over."""
+    """In-process, blocking: `submit` evaluates `fn(x)` at once, `poll` hands the result over
+    (`poll_next` the answers in the order asked)."""
 
     def __init__(self, fn: VelocityFunction) -> None:
         self._fn = fn
-        self._answer: np.ndarray | None = None
+        self._answers: collections.deque[np.ndarray] = collections.deque()
         self.queries = 0
 
     def submit(self, x: np.ndarray) -> None:
         self.queries += 1
-        self._answer = np.asarray(self._fn(x), dtype=float)
+        self._answers.append(np.asarray(self._fn(x), dtype=float))
+        if len(self._answers) > MAX_PIPELINE_DEPTH:
+            self._answers.popleft()
 
     def poll(self, timeout: float = 0.0) -> np.ndarray | None:
-        answer, self._answer = self._answer, None
+        answer = self._answers[-1] if self._answers else None
+        self._answers.clear()
         return answer
+
+    def poll_next(self, timeout: float = 0.0) -> np.ndarray | None:
+        return self._answers.popleft() if self._answers else None
 
 
 class ThreadedSource:

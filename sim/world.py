@@ -225,6 +225,11 @@ class Simulation:
         pybullet.stepSimulation(physicsClientId=cid)
         self.steps += 1
 
+    def skip_step(self) -> None:
+        """Advance the clock one time step without integrating: for a robot at rest (the
+        caller's judgement, `Robot.hold`), whose step would change nothing."""
+        self.steps += 1
+
     def apply_wrench(self, force: np.ndarray, torque: np.ndarray = (0.0, 0.0, 0.0),
                      duration_s: float = 0.2) -> None:
         """Push the hand (`panda_hand` link, at its frame origin) with a world-frame force (3,) N

@@ -5,18 +5,82 @@
 - ``velocity_mse``: mean squared error of the model's velocities on a demonstration, over
   samples and ambient coordinates.
 - ``reproduce``: the Exp-map Euler rollouts from the demonstrations' starts, for their durations.
-- ``stability``: ``models.success_rate`` (1000 uniform starts on S^2, fixed seed), optionally
-  with the rollouts for the pictures.
+- ``stability``: the success rate of ``models.success_rate`` (its starts, schedule and
+  criterion), optionally with the rollouts for the pictures.
+- ``rollout``: ``models.rollout``'s Exp-map Euler steps with the velocities of the compiled
+  path (``models.fast.compile_field``) where it supports the model, the torch path otherwise.
+
+Why the compiled path: the rollouts of the success rate (1000 starts, ~650 steps) and the
+reproductions were most of the study's time (docs/results.md), and the compiled path computes
+the same velocities (to 1e-9, tests/models/test_fast.py) several times faster per state.
 
 Pure functions on torch tensors (float64), batched where it helps; no training code here.
 """
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch
 
-from models.evaluate import converged, default_schedule, rollout, success_rate
+from models.evaluate import converged, default_schedule
+from models.fast import compile_field
+
+_AGREE = 1e-7  # largest difference of the compiled path's velocities from the model's (it is
+# ~1e-12 in float64: tests/models/test_fast.py); beyond it the study uses the torch path
+
+
+def velocity_function(model):
+    """``model.velocity`` as a torch (N, n) -> (N, n) function, computed by the compiled path
+    where ``compile_field`` supports the model (RSDS and EuclideanFlow on spheres, Euclidean
+    spaces and products), by the model otherwise (SPD: no compiled kernels yet).  Non-finite
+    states (a rollout that has already failed) get NaN velocities, as on the torch path; a
+    batch that the compiled path refuses (a singular D psi) is computed by the torch path.
+    The compiled path is first checked against the model on 4 states: where it disagrees
+    (say, kernels that read the flow's output otherwise than ``output_tangent_jvp``) the
+    torch path is used, with a warning."""
+    try:
+        fast = compile_field(model)
+        probe = model.manifold.random_uniform(4, generator=torch.Generator().manual_seed(0),
+                                              dtype=model.dtype, center=model.attractor,
+                                              radius=0.5)
+        with torch.no_grad():
+            gap = np.abs(fast.velocity(probe.numpy()) - model.velocity(probe).numpy()).max()
+        if not gap <= _AGREE:  # the two paths must compute the same field
+            raise ValueError(f"the compiled path differs from the model by {gap:.3g}")
+    except ValueError as exc:  # said once per reason and process (warnings' registry)
+        warnings.warn(f"study rollouts on the torch path: {exc}", RuntimeWarning, stacklevel=2)
+        return model.velocity
+
+    def velocity(x: torch.Tensor) -> torch.Tensor:
+        xs = x.detach().cpu().numpy().astype(np.float64)
+        ok = np.isfinite(xs).all(-1)
+        out = np.full_like(xs, np.nan)
+        try:
+            out[ok] = fast.velocity(np.ascontiguousarray(xs[ok]))
+        except np.linalg.LinAlgError:
+            return model.velocity(x)
+        return torch.from_numpy(out).to(x.dtype)
+
+    return velocity
+
+
+def rollout(model, x0: torch.Tensor, dt: float, steps: int, *,
+            keep_path: bool = True) -> torch.Tensor:
+    """``models.rollout`` (x0 (N, n) -> (steps + 1, N, n), Exp of ``model.rollout_manifold``,
+    then projx) with the velocities of ``velocity_function``; only the final states (N, n)
+    without ``keep_path``."""
+    m = model.rollout_manifold
+    velocity = velocity_function(model)
+    x = torch.as_tensor(x0).to(model.dtype)
+    out = [x]
+    with torch.no_grad():
+        for _ in range(steps):
+            x = m.projx(m.expmap(x, dt * velocity(x)))
+            if keep_path:
+                out.append(x)
+    return torch.stack(out) if keep_path else x
 
 
 def resample(manifold, path: torch.Tensor, length: int) -> torch.Tensor:
@@ -97,22 +161,21 @@ def max_off_manifold(manifold, path: torch.Tensor) -> float:
 
 def stability(model, *, n_starts: int = 1000, seed: int = 0, keep_paths: bool = False,
               radius: float = 1.0) -> dict:
-    """The success rate of ``models.success_rate`` (its starts, schedule and criterion;
-    ``radius`` is its start radius: ignored on spheres, the geodesic ball on SPD).
+    """The success rate of ``models.success_rate``: its starts, its default schedule and its
+    criterion (``models.evaluate.converged``); ``radius`` is its start radius (ignored on
+    spheres, the geodesic ball on SPD).  The rollouts are ``rollout``'s (the compiled path
+    where supported), so the rate is the one ``success_rate`` gives (tests/skills check it).
 
-    With keep_paths the rollouts are kept for the pictures: then the same starts are integrated
-    by ``models.rollout`` with ``models``' default schedule and judged by the same criterion
-    (``models.evaluate.converged``), so the rate is the one ``success_rate`` gives (tests/skills
-    check it) and the 1000 rollouts are computed once.  Returns {"success_rate"} and, with
-    keep_paths, {"paths" (T, N, n) numpy, "success" (N,) bool numpy}."""
-    if not keep_paths:
-        return {"success_rate": float(success_rate(model, n_starts=n_starts, seed=seed,
-                                                   radius=radius))}
+    Returns {"success_rate"} and, with keep_paths (for the pictures), {"paths" (T, N, n)
+    numpy, "success" (N,) bool numpy}."""
     dt, steps, tol = default_schedule(model)
     g = torch.Generator().manual_seed(seed)
     x0 = model.manifold.random_uniform(n_starts, generator=g, dtype=model.dtype,
                                        center=model.attractor, radius=radius)
-    paths = rollout(model, x0, dt, steps)
-    ok = converged(model, paths[-1], tol)
-    return {"success_rate": float(ok.double().mean()), "paths": paths.numpy(),
-            "success": ok.numpy()}
+    paths = rollout(model, x0, dt, steps, keep_path=keep_paths)
+    final = paths[-1] if keep_paths else paths
+    ok = converged(model, final, tol)
+    out = {"success_rate": float(ok.double().mean())}
+    if keep_paths:
+        out.update(paths=paths.numpy(), success=ok.numpy())
+    return out

@@ -13,6 +13,10 @@ from pathlib import Path
 from .evaluate import GEODESIC, STUDY_METHODS
 from .figures import METHOD_LABELS
 
+# issue 15: a learned skill should follow its held-out demonstration at least 5x closer than
+# the geodesic field (no learning) does
+FIDELITY_TARGET = 0.2
+
 COLUMNS = ["shape", "method", "seed", "success_rate", "dtwd", "dtwd_train", "velocity_mse",
            "velocity_mse_train", "train_time_s", "eval_time_s", "epochs", "final_loss",
            "off_manifold", "subsample", "radius", "shared_model", "error"]
@@ -61,7 +65,7 @@ def _stats(values: list[float]) -> tuple[float, float]:
     return mean, std
 
 
-def _shape_line(shape: str, method: str, sel: list[dict]) -> str:
+def _shape_line(shape: str, method: str, sel: list[dict], geodesic_dtwd: float) -> str:
     sr = [float(r["success_rate"]) for r in sel]
     d, dt_, mse, tt, off = ([float(r[k]) for r in sel] for k in
                             ("dtwd", "dtwd_train", "velocity_mse", "train_time_s", "off_manifold"))
@@ -70,8 +74,10 @@ def _shape_line(shape: str, method: str, sel: list[dict]) -> str:
     mm, sm = _stats(mse)
     mt, _ = _stats(tt)
     shared = any(str(r["shared_model"]) == "True" for r in sel)
+    ratio = md / geodesic_dtwd if geodesic_dtwd > 0 else float("nan")  # NaN: no geodesic row
     return (f"| {shape} | {METHOD_LABELS[method]} | {len(sel)} | "
             f"{_stats(sr)[0]:.2f} ({min(sr):.1f}) | {md:.4f} ± {sd:.4f} | "
+            f"{'–' if ratio != ratio else f'{ratio:.3f}'} | "
             f"{mdt:.4f} ± {sdt:.4f} | {mm:.4g} ± {sm:.2g} | {max(off):.3g} | "
             f"{mt:.0f}{' (shared)' if shared else ''} |")
 
@@ -83,12 +89,24 @@ def _mean_dtwd(rows: list[dict], shape: str, method: str) -> float:
 
 def _worst_ratio(rows: list[dict], method: str, shapes: list[str]) -> str:
     """The largest over shapes of mean DTWD(method) / mean DTWD(geodesic field), and where."""
-    ratios = [(_mean_dtwd(rows, s, method) / _mean_dtwd(rows, s, GEODESIC), s) for s in shapes]
-    ratios = [(q, s) for q, s in ratios if q == q]  # shapes with both methods (q not NaN)
+    ratios = _ratios(rows, method, shapes)
     if not ratios:
         return "–"
     q, s = max(ratios)
     return f"{q:.3f} ({s})"
+
+
+def _ratios(rows: list[dict], method: str, shapes: list[str]) -> list[tuple[float, str]]:
+    """(mean DTWD(method) / mean DTWD(geodesic field), shape) where both were measured."""
+    ratios = [(_mean_dtwd(rows, s, method) / _mean_dtwd(rows, s, GEODESIC), s) for s in shapes]
+    return [(q, s) for q, s in ratios if q == q]  # q is NaN where a method is missing
+
+
+def _within(rows: list[dict], method: str, shapes: list[str],
+            target: float = FIDELITY_TARGET) -> str:
+    """How many shapes reach the fidelity target: DTWD at most ``target`` x the geodesic's."""
+    ratios = _ratios(rows, method, shapes)
+    return f"{sum(q <= target for q, _ in ratios)}/{len(ratios)}" if ratios else "–"
 
 
 def results_table(rows: list[dict], unit: str = "rad") -> str:
@@ -99,17 +117,19 @@ def results_table(rows: list[dict], unit: str = "rad") -> str:
     u2 = f" ({unit}²/s²)" if unit else " (1/s²)"
     shapes = list(dict.fromkeys(r["shape"] for r in rows))
     lines = [f"| shape | method | seeds | success rate % (min) | DTWD test{u} | "
-             f"DTWD train{u} | velocity MSE test{u2} | off-manifold (max) | train time (s) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             f"DTWD / geodesic field's | DTWD train{u} | velocity MSE test{u2} | "
+             "off-manifold (max) | train time (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in shapes:
+        geodesic = _mean_dtwd(rows, s, GEODESIC)
         for m in STUDY_METHODS:
             sel = [r for r in rows if r["shape"] == s and r["method"] == m]
             if sel:
-                lines.append(_shape_line(s, m, sel))
+                lines.append(_shape_line(s, m, sel, geodesic))
     lines.append("")
     lines.append(f"| method | models | mean success % | models at 100% | mean DTWD test{u} | "
-                 "largest DTWD / geodesic field's (shape) |")
-    lines.append("| --- | --- | --- | --- | --- | --- |")
+                 "largest DTWD / geodesic field's (shape) | shapes at most 1/5 of it |")
+    lines.append("| --- | --- | --- | --- | --- | --- | --- |")
     for m in STUDY_METHODS:
         sel = [r for r in rows if r["method"] == m]
         if not sel:
@@ -118,7 +138,7 @@ def results_table(rows: list[dict], unit: str = "rad") -> str:
         full = sum(v >= 100.0 for v in sr)
         lines.append(f"| {METHOD_LABELS[m]} | {len(sel)} | {_stats(sr)[0]:.2f} | "
                      f"{full}/{len(sel)} | {_stats([float(r['dtwd']) for r in sel])[0]:.4f} | "
-                     f"{_worst_ratio(rows, m, shapes)} |")
+                     f"{_worst_ratio(rows, m, shapes)} | {_within(rows, m, shapes)} |")
     return "\n".join(lines) + "\n"
 
 

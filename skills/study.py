@@ -21,6 +21,8 @@ reference that shows what learning adds.  It writes to ``out``:
                                 frames (S^3) or ellipses (SPD) along the held-out demonstration
     fig_stability_<shape>.png   the 1000 stability starts or rollouts coloured by success
     fig_metrics.png             success rate, velocity MSE, DTWD per model (paper fig. 5)
+    fig_panels.png              one panel a shape: demonstrations, RSDS's reproductions and the
+                                geodesic field's paths (skills/panels.py)
     models/<shape>_<method>_s<seed>.rsds
 
 Rows are appended to results.csv as models finish; ``resume`` skips the (shape, seed) units
@@ -48,6 +50,7 @@ from models import TrainSettings
 from . import report
 from .benchmarks import BENCHMARKS, benchmark
 from .evaluate import (
+    GEODESIC,
     STUDY_METHODS,
     as_projected,
     evaluate_model,
@@ -57,6 +60,7 @@ from .evaluate import (
 )
 from .figures import plot_metrics
 from .lasa import DEFAULT_RADIUS, DEFAULT_SUBSAMPLE, PAPER_SHAPES
+from .panels import write_panels
 from .pool import process_pool
 
 FIGURES = ("first-seed", "all", "none")  # which seeds get field and stability pictures
@@ -217,6 +221,9 @@ def _write_summary(study: Study, rows: list[dict], command: str | None,
                           settings=study.to_dict() if record is None else record,
                           title=bench.title, unit=bench.distance)
     plot_metrics(rows, study.out / "fig_metrics.png", unit=bench.distance)
+    if "rsds" in study.methods and GEODESIC in study.methods:  # issue 15: one panel a shape
+        write_panels(study.out / "fig_panels.png", rows, lambda shape: bench.load(
+            shape, subsample=study.subsample, radius=study.radius), study.out / "models")
 
 
 def summarize(study: Study, *, command: str | None = None,

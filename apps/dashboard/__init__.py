@@ -4,8 +4,9 @@
     rsds dashboard --host 0.0.0.0        reachable from other machines (see docs/dashboard.md)
 
 The page shows the Panda from the simulator's state, the tool frame, the goal (drag its
-handle to shift a running execution), the path, the learned field, skills, training jobs,
-error plots and the services' telemetry; its buttons execute, push, cancel and reset.
+handle to shift a running execution), the path, the skill's demonstrations (when its server
+knows them), the learned field, skills, training jobs, error plots and the services'
+telemetry; its buttons execute, push, cancel and reset.
 """
 
 from __future__ import annotations

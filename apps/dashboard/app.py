@@ -33,6 +33,8 @@ SLOW_PERIOD_S = 0.5  # s between two refreshes of the panels
 SKILLS_PERIOD_S = 2.0  # s between two skill-list queries
 DEFAULT_SKILL = "geodesic"  # the built-in skill every server hosts
 STATE_MAX_AGE_S = 1.0  # s: an older state means the simulator is gone
+IDLE_PERIOD_S = 0.25  # s between two updates of the page while the robot is at rest
+REST_RAD = 1e-4  # rad: joints that moved less than this since the last update are at rest
 
 
 class Dashboard:
@@ -58,6 +60,9 @@ class Dashboard:
         self._errors: collections.deque = collections.deque(maxlen=PLOT_POINTS)
         self._skills: dict[str, object] = {}  # name -> clients.SkillSummary
         self._infos: dict[tuple, object] = {}  # (name, version) -> clients.SkillInfo
+        self._demos: dict[tuple, list] = {}  # (name, version) -> demonstrations' positions
+        self._demos_drawn: tuple | None = None  # what the scene shows of them
+        self._demos_shown = ""  # "<skill>: <count>" drawn, for the status
         self.scene.show_goal(self._goal)
         self._wire()
 
@@ -73,6 +78,8 @@ class Dashboard:
         self.server.on_client_connect(lambda c: p.set_notice(
             f"a viewer connected ({len(self.server.get_clients())} open); every tab shares "
             "these controls"))
+        self.server.on_client_disconnect(lambda c: p.set_notice(
+            f"a viewer left ({len(self.server.get_clients())} open)"))
 
     def _act(self, what: str, fn) -> None:
         try:
@@ -131,7 +138,9 @@ class Dashboard:
         except ValueError as exc:
             self.panels.set_notice(str(exc), error=True)
             return
-        self._request_goal(np.concatenate([position, self._goal[3:]]))
+        pose = np.concatenate([position, self._goal[3:]])
+        self.scene.show_goal(pose)  # the handle goes there too (back again if it is refused)
+        self._request_goal(pose)
 
     def _request_goal(self, pose: np.ndarray) -> None:
         with self._lock:
@@ -179,13 +188,27 @@ class Dashboard:
                    for fn, name in ((self._slow_loop, "panels"), (self._send_goals, "goals"))]
         for t in threads:
             t.start()
-        period, last_stamp, next_tick = 1.0 / RATE_HZ, None, time.monotonic()
+        period, next_tick = 1.0 / RATE_HZ, time.monotonic()
+        shown, sent_at, said = None, 0.0, None  # joints shown, when, and the status's gist
         while not stop.is_set():
             state = self.feed.state(max_age=STATE_MAX_AGE_S)
-            if state is not None and state.get("stamp") != last_stamp:
-                last_stamp = state.get("stamp")
-                self.scene.show_robot(state["joint_positions"], state["pose"].as_array())
-            self.panels.set_status(self._status(state))
+            figures = self._status(state)
+            gist = tuple(figures.get(k) for k in ("status", "goal_id", "viewers", "demos")) \
+                + (figures["lines"][0],)
+            q = None if state is None else np.asarray(state["joint_positions"], dtype=float)
+            moved = q is not None and (shown is None or np.max(np.abs(q - shown)) > REST_RAD)
+            # A robot at rest with nothing new is shown IDLE_PERIOD_S apart: the page handles
+            # its messages one after another, and a starved one would queue 40 a second.
+            if moved or gist != said or time.monotonic() - sent_at >= IDLE_PERIOD_S:
+                if moved:
+                    shown = q
+                    self.scene.show_robot(q, state["pose"].as_array())
+                self.panels.set_status(figures)
+                said = gist
+                # The robot and its status go in one window of viser's (it gathers what comes
+                # within 1/60 s of a first message); the flush sends it now, not 1/60 s later.
+                self.server.flush()
+                sent_at = time.monotonic()
             next_tick += period
             stop.wait(max(0.0, next_tick - time.monotonic()))
             if time.monotonic() - next_tick > 1.0:  # fell far behind: do not burst
@@ -194,8 +217,10 @@ class Dashboard:
             t.join(2.0)
 
     def _status(self, state: dict | None) -> dict:
-        figures = {"viewers": len(self.server.get_clients()),
+        figures = {"viewers": len(self.server.get_clients()), "demos": self._demos_shown,
                    "lines": [liveness_line(self.telemetry.services())]}
+        if self._demos_shown:
+            figures["lines"].append(f"demonstrations drawn (violet): {self._demos_shown}")
         if state is None:
             figures["lines"].append("no state from the simulator (is it running?)")
             return figures
@@ -233,10 +258,13 @@ class Dashboard:
                 log.debug("panel refresh failed", exc_info=True)
 
     def _refresh_skills(self) -> None:
+        skills, why = {}, "no skill server answers"
         try:
             skills = {s.name: s for s in self.client.skills(timeout=1.0)}
         except RSDSError as exc:
-            self.panels.set_skills([("(skill server unavailable)", "", str(exc)[:60], "")])
+            why = str(exc)[:60]
+        if not skills:  # none answers (a restart?): the choice waits for the next listing
+            self.panels.set_skills([("(skill server unavailable)", "", why, "")])
             return
         for s in skills.values():
             if (s.name, s.model_version) not in self._infos:
@@ -247,11 +275,12 @@ class Dashboard:
             self.panels.skill.options = tuple(executable)
             if selected in executable:
                 self.panels.skill.value = selected
-            elif selected not in self._skills and DEFAULT_SKILL in executable:
-                self.panels.skill.value = DEFAULT_SKILL  # the first choice: always hosted
-            elif selected in self._skills:
-                self.panels.set_notice(f"skill {selected!r} is no longer hosted; chose "
-                                       f"{self.panels.skill.value!r}", error=True)
+            else:  # the first listing, or the chosen skill vanished
+                self.panels.skill.value = DEFAULT_SKILL if DEFAULT_SKILL in executable \
+                    else executable[0]
+                if selected in self._skills:
+                    self.panels.set_notice(f"skill {selected!r} is no longer hosted; chose "
+                                           f"{self.panels.skill.value!r}", error=True)
         self._skills = skills
         self.panels.set_skills(skill_rows(skills, self._infos))
 
@@ -265,18 +294,43 @@ class Dashboard:
         self.panels.set_errors(errors[:, 0], errors[:, 1], errors[:, 2])
         self._refresh_field()
 
+    def _shown_skill(self):
+        """(skill name, its goal (7,)): the running execution's, else the chosen skill's
+        toward the goal the controls hold."""
+        fb = self.feed.feedback(self._last_goal_id) if self._last_goal_id else None
+        if fb is not None and fb["status"] in ("accepted", "executing") and "skill" in fb:
+            return fb["skill"], fb["goal"].as_array()
+        return self.panels.skill.value, self._goal
+
     def _refresh_field(self) -> None:
         state = self.feed.state(max_age=STATE_MAX_AGE_S)
-        fb = self.feed.feedback(self._last_goal_id) if self._last_goal_id else None
-        running = fb is not None and fb["status"] in ("accepted", "executing")
-        skill = fb["skill"] if running and "skill" in fb else self.panels.skill.value
+        skill, goal = self._shown_skill()
         summary = self._skills.get(skill)
-        if not self.panels.show_field.value or state is None or summary is None:
+        info = summary and self._infos.get((skill, summary.model_version))
+        self._refresh_demos(skill, info, goal)
+        if not self.panels.show_field.value or state is None or info is None:
             self.scene.show_field(np.zeros((0, 3)), np.zeros((0, 3)))
             return
-        info = self._infos.get((skill, summary.model_version))
-        goal = fb["goal"].as_array() if running else self._goal
         positions, states = field_slice(state["pose"].as_array(), goal, info.attractor)
         velocities = self.client.velocity(skill, states, timeout=1.0)[:, :3]
         self.scene.show_field(positions, velocities)
 
+    def _refresh_demos(self, skill: str, info, goal: np.ndarray) -> None:
+        """Draw the skill's demonstrations where the goal shift puts them (its positions move
+        by goal - attractor, sim/goal_frame.py), when the skill server knows them."""
+        key = None if info is None else (skill, info.model_version)
+        if key is not None and key not in self._demos:
+            self._demos[key] = []
+            if info.demos:
+                try:
+                    self._demos[key] = [d[:, :3] for d in self.client.demonstrations(
+                        skill, timeout=2.0)]
+                except RSDSError as exc:  # gone meanwhile: asked again with the next version
+                    log.info("demonstrations of %s: %s", skill, exc)
+        demos = self._demos.get(key, [])
+        offset = np.round(goal[:3] - info.attractor[:3], 4) if demos else np.zeros(3)
+        drawn = (key, tuple(offset), bool(demos))
+        if drawn != self._demos_drawn:
+            self._demos_drawn = drawn
+            self.scene.show_demos([d + offset for d in demos])
+            self._demos_shown = f"{skill}: {len(demos)}" if demos else ""

@@ -81,7 +81,9 @@ class Panels:
             float(self.push_force.value)
 
     def set_status(self, figures: dict) -> None:
-        self.status.content = _status_html(figures)
+        content = _status_html(figures)
+        if content != self.status.content:  # unchanged: nothing sent (40 times a second)
+            self.status.content = content
 
     def set_notice(self, text: str, error: bool = False) -> None:
         """The answer to the newest action, above the older ones (NOTICES kept)."""
@@ -109,7 +111,8 @@ def _status_html(f: dict) -> str:
     services' liveness line. Its data-* attributes are what a test or a script reads."""
     attrs = {"stamp": f.get("stamp", ""), "status": f.get("status", "idle"),
              "goal-id": f.get("goal_id", ""), "skill": f.get("skill", ""),
-             "viewers": f.get("viewers", 0), "position-error": f.get("position_error", "")}
+             "viewers": f.get("viewers", 0), "position-error": f.get("position_error", ""),
+             "demos": f.get("demos", "")}
     data = " ".join(f'data-{k}="{html.escape(str(v))}"' for k, v in attrs.items())
     lines = [html.escape(line) for line in f.get("lines", ["waiting for the cell"])]
     return (f"<div id='rsds-status' {data} style='font-family:monospace;font-size:12px'>"

@@ -11,7 +11,7 @@ tuples (built by ``field.FastField``):
            the RBF magnitude on its manifold and the goal factor
     output (lay, project): the data manifold and whether the velocity is projected onto it
 
-Work arrays are allocated once per batch call (``_workspace``), not per state.
+Work arrays are views into one buffer preallocated per thread (``_layout_kernels.carve``).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ._layout_kernels import carve, unpack
 from ._manifold_kernels import (
     SPHERE,
     chart_velocity_jvp_inplace,
@@ -52,55 +53,53 @@ def chart_field(lay, net, c, w, t, dc, dw, at_centre, out, dout, ws):
     chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, out, dc, dw, dout, cache)
 
 
+@njit(cache=True, fastmath={"contract"})
+def _axpy(out, y, a, x, div):
+    """out <- y + a (x / div) over flat (1 + k) * n blocks (a state and its frame at once)."""
+    for q in range(out.shape[0]):
+        out[q] = y[q] + a * (x[q] / div)
+
+
+@njit(cache=True)
+def _rk4_step(lay, net, c, dc, t, hh, first, sw, ws):
+    """w <- w + h (k1 + 2 k2 + 2 k3 + k4) / 6 with its frame (``flow.rk4_increment``)."""
+    _, w, _, dw, inc, dinc, wt, dwt, acc, _, flat = sw
+    for stage in range(4):  # k2, k3 at t + h/2, k4 at t + h
+        a = hh if stage == 3 else 0.5 * hh
+        if stage == 0:
+            flat[3][:] = flat[1]
+        else:
+            _axpy(flat[3], flat[1], a, flat[2], 1.0)
+        ts = t if stage == 0 else t + a
+        chart_field(lay, net, c, wt, ts, dc, dwt, first and stage == 0, inc, dinc, ws)
+        if stage == 0:
+            flat[4][:] = flat[2]
+        else:  # acc = k1 + 2 k2 + 2 k3 + k4
+            _axpy(flat[4], flat[4], 1.0 if stage == 3 else 2.0, flat[2], 1.0)
+    _axpy(flat[1], flat[1], hh, flat[4], 6.0)
+
+
 @njit(cache=True)
 def integrate(lay, net, charts, x, dx, y, dy, ws, sw):
     """psi(x) into y and its differential along dx (k, n) into dy (``flow.integrate``, forward).
-    sw: solver work arrays (c, w, dc, dw, inc, dinc, wt, dwt, acc, dacc).  One function with
-    the solver stages inline: split into a step function it measured 10% slower."""
+    sw: solver work arrays (c, w, dc, dw, inc, dinc, wt, dwt, acc, dacc, flat): each state
+    with its frame one (1 + k, n) block, flat[0..4] those of c, w, inc, wt, acc as vectors."""
     ftype, fstart, fsize = lay
     n_charts, steps, rk4 = charts
-    c, w, dc, dw, inc, dinc, wt, dwt, acc, dacc = sw
+    c, w, dc, dw, inc, dinc, _, _, _, _, flat = sw
     total = n_charts * steps
     hh = 1.0 / total
     c[:] = x
     dc[:, :] = dx
-    kd, n = dw.shape
     for i in range(n_charts):
-        w[:] = 0.0
-        dw[:, :] = 0.0
+        flat[1][:] = 0.0
         for j in range(steps):
             t = (i * steps + j) / total
-            # one chart_field call site for both solvers (it is large once inlined)
-            for stage in range(4 if rk4 else 1):
-                if stage == 0:
-                    wt[:] = w
-                    dwt[:, :] = dw
-                    ts = t
-                else:  # RK4 (flow.rk4_increment): k2, k3 at t + h/2, k4 at t + h
-                    a = hh if stage == 3 else 0.5 * hh
-                    ts = t + hh if stage == 3 else t + 0.5 * hh
-                    for q in range(n):
-                        wt[q] = w[q] + a * inc[q]
-                    for r in range(kd):
-                        for q in range(n):
-                            dwt[r, q] = dw[r, q] + a * dinc[r, q]
-                chart_field(lay, net, c, wt, ts, dc, dwt, j == 0 and stage == 0, inc, dinc, ws)
-                if stage == 0:
-                    acc[:] = inc
-                    dacc[:, :] = dinc
-                else:  # acc = k1 + 2 k2 + 2 k3 + k4
-                    wgt = 1.0 if stage == 3 else 2.0
-                    for q in range(n):
-                        acc[q] = acc[q] + wgt * inc[q]
-                    for r in range(kd):
-                        for q in range(n):
-                            dacc[r, q] = dacc[r, q] + wgt * dinc[r, q]
-            scale = 6.0 if rk4 else 1.0  # Euler: acc / 1 is acc, bit for bit
-            for q in range(n):
-                w[q] = w[q] + hh * (acc[q] / scale)
-            for r in range(kd):
-                for q in range(n):
-                    dw[r, q] = dw[r, q] + hh * (dacc[r, q] / scale)
+            if rk4:
+                _rk4_step(lay, net, c, dc, t, hh, j == 0, sw, ws)
+            else:  # Euler: w <- w + h F_c(w, t)
+                chart_field(lay, net, c, w, t, dc, dw, j == 0, inc, dinc, ws)
+                _axpy(flat[1], flat[1], hh, flat[2], 1.0)
         expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, y, dy, ws[2])
         c[:] = y
         dc[:, :] = dy
@@ -200,30 +199,15 @@ def direction(x, psi, wk, y, u):
     return pullback_solve(ex, jex, fy, lg, mat, beta, u)
 
 
-@njit(cache=True)
-def _workspace(n, d, width, n_factors):
-    """Every work array of one batch call: (chart_field's, integrate's, ex, fy, jex, lg, mat,
-    beta), then u and v."""
-    mlp = (np.empty(width), np.empty(width), np.empty((d, width)), np.empty((d, width)),
-           np.empty(width))
-    ws = (np.empty(n), np.empty((d, n)), np.empty((n_factors, 4)), mlp)
-    step = (np.empty(n), np.empty((d, n)), np.empty(n), np.empty((d, n)), np.empty(n),
-            np.empty((d, n)))
-    sw = (np.empty(n), np.empty(n), np.empty((d, n)), np.empty((d, n))) + step
-    wk = (ws, sw, np.empty((d, n)), np.empty((d, n)), np.empty((d, n)), np.empty(n),
-          np.empty((d, d)), np.empty(d))
-    return wk, np.empty(n), np.empty(n)
-
-
 @njit(cache=True, nogil=True)
-def velocity_batch(xs, out, ys, psi, mag, output):
+def velocity_batch(xs, out, ys, fp, ip, work):
     """Velocities of a batch xs (N, n) into out (N, n) and psi(xs) into ys (N, n).  Returns
     the index of the first state whose pullback matrix was singular (its row of out is NaN),
-    or -1.  psi, mag, output: the model's tuples (module docstring)."""
-    fdim, net = psi[1], psi[3]
+    or -1.  fp, ip: the model (``_layout_kernels.pack``); work: its work buffer."""
+    psi, mag, output = unpack(fp, ip)
     (ot, os_, oz), project = output
+    wk, u, v = carve(work, ip)
     n = xs.shape[1]
-    wk, u, v = _workspace(n, fdim.sum(), net[1].shape[0], fdim.shape[0])
     bad = -1
     for s in range(xs.shape[0]):
         x = xs[s]

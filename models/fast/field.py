@@ -22,10 +22,12 @@ import torch
 from ..manifolds import Euclidean, Manifold, Product, Sphere
 from ..rsds import RSDS, EuclideanFlow
 from ._field_kernels import normalise_batch, velocity_batch
+from ._layout_kernels import pack, work_size
 from ._manifold_kernels import EUCLID, SPHERE
 
 _SOLVERS = {"euler": False, "rk4": True}
 _MIN_CHUNK = 64  # states per thread below which splitting a batch does not pay
+_CPUS = os.cpu_count() or 1
 _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
@@ -35,7 +37,7 @@ def _pool() -> ThreadPoolExecutor:
     global _POOL
     with _POOL_LOCK:
         if _POOL is None:
-            _POOL = ThreadPoolExecutor(os.cpu_count() or 1, thread_name_prefix="rsds-fast")
+            _POOL = ThreadPoolExecutor(_CPUS, thread_name_prefix="rsds-fast")
         return _POOL
 
 
@@ -83,7 +85,8 @@ def _network(model):
 class FastField:
     """The compiled velocity field of one model: ``velocity(x (N, n)) -> (N, n)``.
 
-    Thread-safe (no shared mutable state; the kernel releases the GIL)."""
+    Thread-safe: the kernel releases the GIL, and each calling thread gets its own work
+    buffers (allocated on its first call, then reused: no query allocates beyond its output)."""
 
     def __init__(self, model):
         if type(model) not in (RSDS, EuclideanFlow):
@@ -106,22 +109,37 @@ class FastField:
                          float(mag.speed), float(mag.kappa_max), float(hp["goal_radius"]),
                          attractor)
         self._out_layout = olay
-        self._mag = magnitude
-        self._output = (olay, bool(isinstance(model, RSDS) or model.projected))
         charts = (int(hp["n_charts"]), int(hp["steps_per_chart"]), _SOLVERS[hp["solver"]])
         self.attractor = attractor
+        project = bool(isinstance(model, RSDS) or model.projected)
+        self._fp, self._ip, y_slot = pack(self.ambient_dim, flay, fdim, model.eta is not None,
+                                          _network(model), charts, attractor, magnitude, olay,
+                                          project)
+        self._work_size = work_size(self._ip)
+        self._local = threading.local()  # one work buffer per calling thread
         # y* = psi(x*) by this kernel (a first call that also compiles or loads it), so that
         # x = x* gives y = y* bit for bit (then v is 0 up to the rounding of Log_y(y), ~1e-15,
         # as on the training path); any y* will do for that call: only ys is wanted
-        head = (flay, fdim, model.eta is not None, _network(model), charts)
-        self._psi = head + (attractor.copy(),)
         y = np.empty((1, self.ambient_dim))
         self._kernel(attractor[None], np.empty_like(y), y)
         self.latent_attractor = y[0].copy()
-        self._psi = head + (self.latent_attractor,)
+        self._fp[y_slot] = self.latent_attractor
 
-    def _kernel(self, xs, out, ys):
-        return velocity_batch(xs, out, ys, self._psi, self._mag, self._output)
+    def _scratch(self, n: int):
+        """This thread's (work buffer, ys buffer of >= n rows): allocated once, reused."""
+        local = self._local
+        work = getattr(local, "work", None)
+        if work is None:
+            work = local.work = np.zeros(self._work_size)
+            local.ys = np.empty((1, self.ambient_dim))
+        if local.ys.shape[0] < n:
+            local.ys = np.empty((max(n, 2 * local.ys.shape[0]), self.ambient_dim))
+        return work, local.ys
+
+    def _kernel(self, xs, out, ys=None):
+        work, scratch = self._scratch(0 if ys is not None else xs.shape[0])
+        ys = scratch[:xs.shape[0]] if ys is None else ys
+        return velocity_batch(xs, out, ys, self._fp, self._ip, work)
 
     def normalise_into(self, x: np.ndarray, atol: float, out: np.ndarray) -> int:
         """Check states from outside and put them on the manifold: out <- x (both (N, n)
@@ -153,16 +171,14 @@ class FastField:
                              f"{self.manifold}, got {x_in.shape}")
         xs = np.ascontiguousarray(x_in, dtype=np.float64)
         out = np.empty_like(xs)
-        ys = np.empty_like(xs)
         n = xs.shape[0]
-        chunks = max(1, min(int(threads), n // _MIN_CHUNK, os.cpu_count() or 1))
+        chunks = 1 if threads == 1 else max(1, min(int(threads), n // _MIN_CHUNK, _CPUS))
         if chunks == 1:
-            bad = self._kernel(xs, out, ys)
+            bad = self._kernel(xs, out)
         else:
             edges = np.linspace(0, n, chunks + 1).astype(int)
             parts = list(zip(edges[:-1], edges[1:], strict=True))
-            futures = [_pool().submit(self._kernel, xs[a:b], out[a:b], ys[a:b])
-                       for a, b in parts]
+            futures = [_pool().submit(self._kernel, xs[a:b], out[a:b]) for a, b in parts]
             bads = [f.result() for f in futures]
             bad = next((a + r for (a, _), r in zip(parts, bads, strict=True) if r >= 0), -1)
         if bad >= 0:

@@ -51,7 +51,7 @@ def manifold_from_spec(spec: Any) -> "Manifold":
     if not isinstance(spec, dict):
         raise ValueError(f"manifold spec must be a dict, got {type(spec).__name__}")
     kind = spec.get("type")
-    if kind not in _REGISTRY:
+    if not isinstance(kind, str) or kind not in _REGISTRY:  # a list would raise TypeError
         raise ValueError(f"unknown manifold type {kind!r}; valid types: {sorted(_REGISTRY)}")
     return _REGISTRY[kind](spec)
 
@@ -179,6 +179,14 @@ class Manifold(abc.ABC):
     def proju_jvp(self, x, v, dx, dv):
         """proju_x(v) and its derivative along frames; default: linear in v, x-independent."""
         return self.proju(x, v), (None if dv is None else self.proju(x.unsqueeze(-2), dv))
+
+    def output_tangent_jvp(self, x, e, dx, de):
+        """The flow network's output e (ambient coordinates) read as a tangent vector at x,
+        f = output_tangent_x(e), and its derivative along frames.  Default: proju, which is
+        right where the metric is the embedding's (spheres, Euclidean spaces): there |f|_x <=
+        |e|, so the flow's speed is bounded by the network's.  A manifold whose metric is not
+        (SPD) reads e in an orthonormal frame of its metric instead (``SPD``)."""
+        return self.proju_jvp(x, e, dx, de)
 
     # --- checks ---------------------------------------------------------------------------
     def check_point(self, x: Any, atol: float = 1e-5) -> str | None:

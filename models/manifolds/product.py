@@ -104,6 +104,9 @@ class Product(Manifold):
     def proju_jvp(self, x, v, dx, dv):
         return self._map_jvp("proju_jvp", x, v, dx, dv)
 
+    def output_tangent_jvp(self, x, e, dx, de):
+        return self._map_jvp("output_tangent_jvp", x, e, dx, de)
+
     def expmap_jvp(self, x, u, dx, du):
         return self._map_jvp("expmap_jvp", x, u, dx, du)
 

@@ -281,6 +281,29 @@ class SPD(Manifold):
             da = dwa if da is None else da + dwa
         return lo, da
 
+    def output_tangent_jvp(self, x, e, dx, de):
+        """xi = G sym(E) G^T (X = G G^T, Cholesky) and its derivative along the frames.
+
+        sym(E)'s coordinates in ``sym_basis`` are xi's coefficients in the frame G B_k G^T,
+        orthonormal for the affine-invariant metric at X: |xi|_X = |sym(E)|_F whatever X's
+        eigenvalues, so the flow's Riemannian speed is bounded by the network's output (read
+        as matrix entries, proju's reading, it grows like 1 / lambda_min(X): training diverged
+        into SPD's boundary).  dxi = G (L S + S L^T + sym(dE)) G^T with L = G^-1 dG.  The fast
+        path (models/fast) must compute this same xi when it gains SPD kernels."""
+        x, e = torch.broadcast_tensors(x, e)
+        g, gi = self._factor(x)
+        s = _sym(_mat(e, self.n))
+        out = _flat(_sym(_cong(g, s)))
+        if dx is None and de is None:
+            return out, None
+        inner = 0.0
+        if dx is not None:
+            _, minus_ls = self._frame_parts(gi, s, dx, None)  # -(L S + S L^T)
+            inner = -minus_ls
+        if de is not None:
+            inner = inner + _sym(_mat(de, self.n))
+        return out, _flat(_sym(_cong(g.unsqueeze(-3), inner)))
+
     def expmap_jvp(self, x, u, dx, du):
         return self.chart_map_jvp(x, u, dx, du)[:2]
 

@@ -75,18 +75,21 @@ class Goal:
     result: dict | None = None
     last_feedback: float = 0.0
     preempted_by: str | None = None
+    # the result's records at 100 Hz, encoded once at the end; the executor's 1 kHz buffers
+    # are released then (100 kept goals held ~100 MB, and the soak saw the simulator grow)
+    records: dict | None = None
 
 
 class Goals:
     """The goals of one robot: the handlers of its execute action and the running goal.
 
     call(fn): runs fn on the control thread and returns its result (the service's queue).
-    clock, query_period, pipeline: the service's defaults for every execution.
+    clock, query_period, pipeline, pipeline_depth: the service's defaults for every execution.
     """
 
     def __init__(self, service: Service, robot: sim.Robot, pacer: sim.Pacer,
                  call: Callable, *, robot_id: str, clock: sim.Clock, query_period: float,
-                 pipeline: bool, meter=None) -> None:
+                 pipeline: bool, pipeline_depth: int = 1, meter=None) -> None:
         self.service = service
         self.keys = service.keys
         self.robot = robot
@@ -96,6 +99,7 @@ class Goals:
         self.clock = clock
         self.query_period = query_period
         self.pipeline = pipeline
+        self.pipeline_depth = pipeline_depth
         self.meter = meter  # services.telemetry.LoopMeter of the velocity answers, or None
         self.busy: Callable[[], str | None] | None = None  # why not now (teach mode), or None
         self._goals: dict[str, Goal] = {}  # every goal of this run, for result queries
@@ -127,7 +131,7 @@ class Goals:
         options = sim.ExecutorOptions(
             clock=clock, query_period_s=self.query_period, position_tolerance=pos_tol,
             orientation_tolerance=ori_tol, timeout_s=timeout, lockstep_answer_timeout_s=2.0,
-            pipeline=self.pipeline,
+            pipeline=self.pipeline, pipeline_depth=self.pipeline_depth,
         )
         gid = uuid.uuid4().hex[:12]
         source = RemoteVelocitySource(self.service.session, self.keys, skill, meter=self.meter)
@@ -182,9 +186,7 @@ class Goals:
         msg = decode(payload_of(query)) if query.payload is not None else {}
         out = dict(goal.result) if goal.result is not None else self._summary(goal)
         if msg.get("records") and goal.result is not None:
-            rec = goal.executor.records()
-            out["records"] = {name: encode_array(getattr(rec, name)[::RECORD_STRIDE])
-                              for name in RECORD_NAMES}
+            out["records"] = goal.records
         return out
 
     def shift(self, query: zenoh.Query) -> dict:
@@ -255,6 +257,9 @@ class Goals:
             summary["reason"] = f"preempted by goal {goal.preempted_by}"
         if summary["status"] == ExecutionStatus.ABORTED.value and goal.source.last_error:
             summary["reason"] += f" (last error: {goal.source.last_error})"
+        rec = goal.executor.release_records()
+        goal.records = {name: encode_array(getattr(rec, name)[::RECORD_STRIDE])
+                        for name in RECORD_NAMES}
         goal.result = summary
         self._publish(goal, summary)
         log.info("goal %s %s: %s", goal.gid, summary["status"], summary["reason"])

@@ -15,6 +15,7 @@ import numpy as np
 import zenoh
 
 from protocol import Keys, decode, decode_array, encode_with_array, parse_error
+from sim import MAX_PIPELINE_DEPTH
 
 
 class RemoteVelocitySource:
@@ -40,8 +41,9 @@ class RemoteVelocitySource:
         self._pending.append((self._session.get(self._key, payload=payload, timeout=self._timeout,
                                                 consolidation=zenoh.ConsolidationMode.NONE),
                               time.perf_counter()))
-        # a query that old is superseded anyway; Zenoh ends it at its timeout
-        del self._pending[:-4]
+        # a query that old is superseded anyway (no pipeline is deeper); Zenoh ends it at its
+        # timeout
+        del self._pending[:-MAX_PIPELINE_DEPTH]
 
     def poll(self, timeout: float = 0.0) -> np.ndarray | None:
         """The newest answer (queries older than it are dropped), or None. With ``timeout`` > 0
@@ -54,7 +56,14 @@ class RemoteVelocitySource:
             return self._take(len(self._pending) - 1, block=True)
         return None
 
-    def _take(self, i: int, block: bool) -> np.ndarray | None:
+    def poll_next(self, timeout: float = 0.0) -> np.ndarray | None:
+        """The answer to the oldest query in flight (a pipelined lock-step loop takes them in
+        order), blocking until it answers or ends; None if it ended without an answer."""
+        if not self._pending:
+            return None
+        return self._take(0, block=timeout > 0, stale=False)
+
+    def _take(self, i: int, block: bool, stale: bool | None = None) -> np.ndarray | None:
         channel, sent = self._pending[i]
         try:
             reply = channel.recv() if block else channel.try_recv()
@@ -68,7 +77,8 @@ class RemoteVelocitySource:
         answer = self._read(reply)
         if answer is not None:
             if self._meter is not None:  # stale: a newer query was already on its way
-                self._meter.answer(time.perf_counter() - sent, i < len(self._pending) - 1)
+                stale = i < len(self._pending) - 1 if stale is None else stale
+                self._meter.answer(time.perf_counter() - sent, stale)
             del self._pending[: i + 1]  # this query and every older one are settled
         return answer
 

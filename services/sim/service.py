@@ -49,7 +49,7 @@ STATE_PERIOD = 0.01  # s: state at 100 Hz
 
 class SimService:
     def __init__(self, service: Service, *, robot_id: str, clock: sim.Clock, query_period: float,
-                 gui: bool = False, pipeline: bool = True):
+                 gui: bool = False, pipeline: bool = True, pipeline_depth: int = 1):
         self.service = service
         self.keys = service.keys
         self.robot_id = robot_id
@@ -61,6 +61,7 @@ class SimService:
         self.meter = LoopMeter() if telemetry_enabled() else None  # services/telemetry.py
         self.goals = Goals(service, self.robot, self.pacer, self._call, robot_id=robot_id,
                            clock=clock, query_period=query_period, pipeline=pipeline,
+                           pipeline_depth=pipeline_depth,
                            meter=self.meter)
         # teach and record (services/sim/teach.py); teach mode and executions exclude each other
         self.teaching = Teaching(service, self.robot, self.pacer, self._call, robot_id=robot_id,
@@ -170,8 +171,9 @@ class SimService:
             if meter is not None:
                 meter.ticks += 1
             if not self.goals.step() and not self.teaching.step():
-                # hold where the reference is (braking within limits), in real time
-                self.robot.tick()
+                # hold where the reference is (braking within limits), in real time; at rest
+                # only the clock steps (Robot.hold): the idle loop then costs a few % of a core
+                self.robot.hold()
                 self.pacer.wait()
             now = time.monotonic()
             if now - last_state >= STATE_PERIOD:
@@ -199,18 +201,25 @@ def main(argv: list[str] | None = None) -> int:
                         help="lock-step: wait for each answer before stepping (default: the query "
                              "travels while the physics steps, the command one query period "
                              "behind)")
+    parser.add_argument("--pipeline-depth", type=int,
+                        default=int(os.environ.get("RSDS_PIPELINE_DEPTH", "1")),
+                        help="lock-step: queries in flight at once, the command that many query "
+                             f"periods behind (1-{sim.MAX_PIPELINE_DEPTH}; 2 hides a round trip "
+                             "up to twice the physics' tick; default $RSDS_PIPELINE_DEPTH or 1)")
     parser.add_argument("--log-level", default=os.environ.get("RSDS_LOG_LEVEL", "INFO"))
     add_realtime_argument(parser)
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     if not (1e-3 <= args.query_period <= 1.0):
         parser.error("--query-period must be in [0.001, 1] s")
+    if not 1 <= args.pipeline_depth <= sim.MAX_PIPELINE_DEPTH:
+        parser.error(f"--pipeline-depth must be in [1, {sim.MAX_PIPELINE_DEPTH}]")
     if args.realtime_priority:  # before the session opens: Zenoh's threads inherit it
         set_realtime_priority(args.realtime_priority)
     with running(Service(SERVICE)) as service:
         node = SimService(service, robot_id=args.robot, clock=sim.Clock(args.clock),
                           query_period=args.query_period, gui=args.gui,
-                          pipeline=not args.no_pipeline)
+                          pipeline=not args.no_pipeline, pipeline_depth=args.pipeline_depth)
         service.on_close(node.close)
         service.announce()
         node.run(service.stop_event)

@@ -7,6 +7,7 @@ always happens between two queries, never inside one.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 from dataclasses import dataclass, field
@@ -43,6 +44,11 @@ def builtin_skills() -> dict[str, object]:
     return {"geodesic": model}
 
 
+@functools.lru_cache(maxsize=16)
+def _one_state_head(n: int) -> bytes:
+    return encode_with_array({}, "x", np.zeros((1, n)))[:-8 * n]
+
+
 @dataclass(frozen=True)
 class HostedSkill:
     """One model version served under a skill name."""
@@ -68,6 +74,13 @@ class HostedSkill:
             fast = None
         return cls(name, model, int(version), source, attractor, int(model.manifold.ambient_dim),
                    _unit_slices(model.manifold.spec()), fast)
+
+    @property
+    def request_head(self) -> bytes:
+        """The bytes of a velocity request for one float64 state, before its data:
+        ``encode_with_array`` packs the data last, as a bin of exactly 8 n bytes, so a request
+        that starts with these bytes and has 8 n more holds one state and nothing else."""
+        return _one_state_head(self.ambient_dim)
 
     def check_states(self, x: np.ndarray) -> np.ndarray:
         """Validate a batch of states at the boundary; return it as (N, n) float64."""

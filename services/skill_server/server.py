@@ -3,7 +3,8 @@
 Queryables (see docs/protocol.md):
   <prefix>/skills                 -> the hosted skills
   <prefix>/skill/<name>/velocity  {x: (N, n)} -> {xdot: (N, n), model_version}
-  <prefix>/skill/<name>/info      -> manifold, attractor, version, metadata
+  <prefix>/skill/<name>/info      -> manifold, attractor, version, metadata, demos (a count)
+  <prefix>/skill/<name>/demos     -> the demonstrations, where known (demos.py)
 Subscriber:
   <prefix>/model/<name>           a whole .rsds file; validated, then swapped in between queries
 Fetches:
@@ -42,6 +43,7 @@ from services.runtime import (
     running,
     setup_logging,
 )
+from services.skill_server.demos import Demonstrations
 from services.skill_server.registry import SkillRegistry, builtin_skills, name_and_version
 from services.telemetry import SkillMeters, start_publisher, telemetry_enabled
 
@@ -67,7 +69,9 @@ class SkillServer:
         self.meters = SkillMeters() if telemetry_enabled() else None  # services/telemetry.py
         self._velocity_worker = _VelocityWorker(self, service.session, keys.velocity_any())
         service.on_close(self._velocity_worker.close)
+        self._demos = Demonstrations()
         service.serve(keys.info_any(), self._info)
+        service.serve(keys.demos_any(), lambda q: self._demos.reply(self._skill_of(q)))
         service.serve(keys.skills(), self._skills)
         self._sub = service.session.declare_subscriber(keys.model_any(), self._on_model)
         service.on_close(self._sub.undeclare)
@@ -91,14 +95,24 @@ class SkillServer:
     def parse_velocity(self, query: zenoh.Query):
         """(hosted skill, decoded states) of a velocity query, or ProtocolError; the states
         are not checked yet (``HostedSkill.reply`` or ``check_states`` does that)."""
-        skill = self.registry.get(self.service.keys.name_at(str(query.key_expr), 1))
-        msg = decode(payload_of(query), required=("x",))
+        key = str(query.key_expr)
+        skill = self.registry.get(self.service.keys.name_at(key, 1))
+        payload = payload_of(query, key)
+        head = skill.request_head
+        if len(payload) == len(head) + 8 * skill.ambient_dim and payload.startswith(head):
+            # one float64 state as the protocol encodes it (clients, the simulator at 1 kHz)
+            return skill, np.frombuffer(payload, np.float64, offset=len(head)).reshape(1, -1)
+        msg = decode(payload, required=("x",))
         return skill, decode_array(msg["x"], "x")
 
+    def _skill_of(self, query: zenoh.Query):
+        return self.registry.get(self.service.keys.name_at(str(query.key_expr), 1))
+
     def _info(self, query: zenoh.Query) -> dict:
-        skill = self.registry.get(self.service.keys.name_at(str(query.key_expr), 1))
+        skill = self._skill_of(query)
         info = skill.info()
         info["attractor"] = encode_array(info["attractor"])
+        info["demos"] = len(self._demos.of(skill))
         info["server"] = self.service.instance
         return info
 

@@ -23,10 +23,15 @@ import json
 import os
 import re
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
+# What reading a corrupt archive raises, at np.load or later when an entry is read (found by
+# bench/bench_fuzz_files.py): a bad CRC, a zip version or compression zipfile does not know,
+# a truncated deflate stream, a header numpy cannot parse.
+_CORRUPT = (OSError, ValueError, EOFError, NotImplementedError, zipfile.BadZipFile, zlib.error)
 _ENTRY = re.compile(r"^(positions|velocities|times)_(\d+)$")
 MAX_DEMOS = 1000
 
@@ -68,16 +73,16 @@ def load_demos(path: str | os.PathLike) -> tuple[dict, list[tuple[np.ndarray, np
         archive = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise DemoFileError(f"{path}: no such file") from None
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+    except _CORRUPT as exc:
         raise DemoFileError(f"{path}: not a demonstration file (.npz): {exc}") from None
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise DemoFileError(f"{path}: expected an .npz archive, found a single array")
     with archive:
         try:
             return _read(archive, path)
-        except ValueError as exc:  # e.g. an object array refused because pickle is off
-            if isinstance(exc, DemoFileError):
-                raise
+        except DemoFileError:
+            raise
+        except _CORRUPT as exc:  # an object array refused (pickle is off), a bad CRC, ...
             raise DemoFileError(f"{path}: {exc}") from None
 
 

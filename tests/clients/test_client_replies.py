@@ -15,7 +15,7 @@ from clients import (
     SkillNotFound,
     VersionedVelocity,
 )
-from clients.errors import error_for
+from clients.errors import RSDSError, error_for
 from protocol import ErrorCode, Keys, decode, decode_array, encode_with_array, error_payload
 from protocol.config import key_prefix, zenoh_config
 from tests.conftest import wait_until
@@ -75,3 +75,46 @@ def test_every_protocol_error_code_has_its_exception():
     assert isinstance(error_for(ErrorCode.INTERNAL.value, ""), RemoteError)
     unknown = error_for("quota_exceeded", "a code of a newer service")
     assert type(unknown) is RemoteError and "[quota_exceeded]" in str(unknown)
+
+
+def test_a_repeated_velocity_call_reads_new_versions_and_refuses_bad_replies(zenoh_env):
+    """The client reuses a declared querier and the checked head of the last reply; a new
+    model version, a new shape or a malformed reply must still be read (or refused) in full."""
+    keys = Keys(key_prefix())
+    answer = {"version": 1, "bad": False}
+
+    def velocity(query):
+        x = decode_array(decode(query.payload.to_bytes())["x"], "x")
+        if answer["bad"]:  # a reply whose head is the cached one but whose length is not
+            payload = encode_with_array({"skill": "s", "model_version": 1}, "xdot",
+                                        np.ascontiguousarray(-x))
+            query.reply(query.key_expr, payload[:-8])
+            return
+        fields = {"skill": "s", "model_version": answer["version"]}
+        query.reply(query.key_expr, encode_with_array(fields, "xdot", np.ascontiguousarray(-x)))
+
+    x = np.array([0.4, 0.1, 0.3, 1.0, 0.0, 0.0, 0.0])
+    with zenoh.open(zenoh_config(role="service")) as session:
+        queryable = session.declare_queryable(keys.velocity("s"), velocity)
+        with SkillClient(timeout=5.0) as client:
+            wait_until(lambda: _velocity_or_none_of(client, "s", x), 10.0, what="a reply")
+            for i in range(5):  # the cached path: the data changes, the head does not
+                np.testing.assert_array_equal(client.velocity("s", x * i), -x * i)
+            assert client._velocity_calls["s"]._shape == (1, 7)  # the checked head is kept
+            answer["version"] = 2
+            reply = client.velocity_with_version("s", x)
+            assert reply.model_version == 2 and reply.xdot.flags.writeable
+            both = client.velocity_with_version("s", np.stack([x, x]))
+            assert both.xdot.shape == (2, 7) and both.model_version == 2
+            answer["bad"] = True
+            with pytest.raises(RSDSError, match="unreadable reply"):
+                client.velocity("s", x)
+            assert len(client._transport._queriers) == 1  # one key, one timeout: one querier
+        queryable.undeclare()
+
+
+def _velocity_or_none_of(client, name, x) -> tuple | None:
+    try:
+        return (client.velocity(name, x),)
+    except ServiceUnavailable:
+        return None

@@ -6,12 +6,14 @@ from torch.func import jvp
 
 from models import RSDS, EuclideanFlow
 from models import flow as F
-from models.manifolds import Euclidean, Product, Sphere
+from models.manifolds import SPD, Euclidean, Product, Sphere
 
 MANIFOLDS = {
     "S2": (Sphere(2), [0.0, 0.0, 1.0]),
     "R3": (Euclidean(3), [0.1, -0.2, 0.3]),
     "R3xS3": (Product(Euclidean(3), Sphere(3)), [0.4, 0.0, 0.2, 0.0, 0.0, 0.0, 1.0]),
+    # the network's output read in the affine-orthonormal frame (SPD.output_tangent_jvp)
+    "SPD2": (SPD(2), [1.0, 0.0, 0.0, 1.0]),
 }
 SEEDS = [0, 1, 2]
 INVERSE_ATOL = 1e-6
@@ -58,11 +60,12 @@ def assert_pullback_matches_fd(model, x):
     return torch.linalg.cond(mat).max().item()
 
 
-@pytest.mark.parametrize("name", list(MANIFOLDS))
-@pytest.mark.parametrize("seed", SEEDS)
+# SPD's torch path is the slow one (a fixed-point inverse per step): one seed, 8 points
+@pytest.mark.parametrize("name, seed", [(n, s) for n in MANIFOLDS for s in SEEDS
+                                        if n != "SPD2" or s == 0])
 def test_exact_inverse(name, seed):
     model = _model(name, seed)
-    x = _starts(model, 64, seed)
+    x = _starts(model, 8 if name == "SPD2" else 64, seed)
     with torch.no_grad():
         y = model.psi(x)
         assert (model.inverse(y) - x).abs().max() < INVERSE_ATOL
@@ -91,7 +94,8 @@ def test_reversed_time_inverse_is_first_order(name):
     x = _starts(model, 64, 0)
     with torch.no_grad():
         eta = model.eta.function()
-        fmax = model.manifold.proju(x, eta(x, 0.0, None)[0]).norm(dim=-1).max().item()
+        f = model.manifold.output_tangent_jvp(x, eta(x, 0.0, None)[0], None, None)[0]
+        fmax = f.norm(dim=-1).max().item()
     assert errs[0] < 2 * (1 / 32) * max(fmax, 1.0)
 
 

@@ -290,3 +290,34 @@ def test_a_point_off_spd_becomes_nan_not_an_exception():
     u = torch.tensor([[0.1, 0.0, 0.0, 0.1]] * 2, dtype=torch.float64)
     for out in (m.expmap(x, u), m.logmap(x, x[:1].expand_as(x)), m.projx(m.expmap(x, u))):
         assert torch.isfinite(out[0]).all() and torch.isnan(out[1]).all()
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_network_output_is_read_in_an_affine_orthonormal_frame(seed):
+    """output_tangent: xi = G sym(E) G^T is symmetric, |xi|_X = |sym(E)|_F also where X is
+    nearly singular (read as matrix entries it would be ~|E| / lambda_min), linear in E, and
+    its frame derivative matches autograd."""
+    m = SPD(2)
+    x = _points(m, 6, seed)
+    squeezed = torch.tensor([[1.0, 0.0], [0.0, 1e-6]], dtype=torch.float64)
+    x = torch.cat([x, squeezed.reshape(1, 4)])
+    e = torch.randn(x.shape, generator=_gen(seed + 5), dtype=x.dtype)
+    e[-1] = torch.tensor([0.0, 0.3, 0.3, 1.0])  # a step along the small eigenvalue
+    xi, _ = m.output_tangent_jvp(x, e, None, None)
+    assert m.check_tangent(x, xi) is None
+    s = m.proju(x, e)
+    assert torch.allclose(m.norm(x, xi), s.norm(dim=-1), rtol=1e-9)
+    assert m.norm(x[-1], s[-1]).item() > 1e5 * s[-1].norm().item()  # the reading it replaces
+    assert torch.allclose(m.output_tangent_jvp(x, 2 * e + s, None, None)[0], 3 * xi, atol=1e-12)
+    dx = _tangent(m, x, seed + 1, k=3)
+    de = torch.randn(dx.shape, generator=_gen(seed + 6), dtype=x.dtype)
+
+    def read(a, b):
+        return m.output_tangent_jvp(a, b, None, None)[0]
+
+    _, d = m.output_tangent_jvp(x, e, dx, de)
+    assert torch.allclose(d, _frames_vs_jacobian(read, (x, e), (dx, de)), atol=1e-9)
+    assert torch.allclose(m.output_tangent_jvp(x, e, dx, None)[1],
+                          _frames_vs_jacobian(read, (x, e), (dx, None)), atol=1e-9)
+    assert torch.allclose(m.output_tangent_jvp(x, e, None, de)[1],
+                          _frames_vs_jacobian(read, (x, e), (None, de)), atol=1e-9)

@@ -5,6 +5,7 @@ line per result (and ``started`` once an execution is accepted).
     python tests/network/drive.py wait SERVICE ...
     python tests/network/drive.py execute X Y Z [--timeout S]
     python tests/network/drive.py train NAME
+    python tests/network/drive.py replicas N     (until N skill servers are alive)
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from sim.reference import Limits
 TRAIN = dict(epochs=3, samples_per_demo=8, n_starts=4, min_success_rate=0.0, hidden_layers=1,
              n_charts=2, steps_per_chart=4)
 LIMIT_RTOL = 1e-6
+MOVING = 0.01  # m from the goal: farther than this the field's target twist is never zero
 
 
 def limits_check(records: dict) -> dict:
@@ -43,12 +45,27 @@ def limits_check(records: dict) -> dict:
             "final_speed": float(np.linalg.norm(twist[-1]))}
 
 
+def longest_stale(records: dict, goal) -> float:
+    """The longest run (s) of records with a zero target twist while the robot is farther than
+    MOVING from the goal: no fresh answer for the stale budget (50 ms) shows so."""
+    t = records["time"].reshape(-1)
+    moving = np.linalg.norm(records["measured"][:, :3] - np.asarray(goal), axis=1) > MOVING
+    stale = moving & (np.linalg.norm(records["target"], axis=1) == 0.0)
+    best = run = 0
+    for flag in stale:
+        run = run + 1 if flag else 0
+        best = max(best, run)
+    return best * float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+
+
 def execute(client: SkillClient, goal, timeout: float) -> dict:
     run = client.execute("geodesic", Pose(tuple(goal), Pose.HAND_DOWN), timeout=timeout)
     print("started", flush=True)
     result = run.result(timeout=timeout + 30, records=True)
     return {"status": result.status, "reason": result.reason,
-            "position_error": result.position_error, **limits_check(result.records)}
+            "position_error": result.position_error, "duration": result.duration,
+            "longest_stale_s": longest_stale(result.records, goal),
+            **limits_check(result.records)}
 
 
 def train(client: SkillClient, name: str) -> dict:
@@ -69,6 +86,25 @@ def train(client: SkillClient, name: str) -> dict:
         time.sleep(0.2)
 
 
+def replicas(client: SkillClient, count: int, timeout: float = 120) -> dict:
+    """Wait until ``count`` skill servers are alive and each answers a velocity query (no
+    consolidation: one reply from each); their numbers."""
+    import zenoh
+
+    from protocol import encode_with_array
+
+    deadline = time.monotonic() + timeout
+    payload = encode_with_array({}, "x", np.array([[0.4, 0.1, 0.3, 1.0, 0.0, 0.0, 0.0]]))
+    while True:
+        alive = len(client.services().get("skill_server", []))
+        answers = sum(r.ok is not None for r in client.session.get(
+            client.keys.velocity("geodesic"), payload=payload, timeout=2.0,
+            consolidation=zenoh.ConsolidationMode.NONE))
+        if (alive == count and answers == count) or time.monotonic() > deadline:
+            return {"alive": alive, "answers": answers}
+        time.sleep(0.2)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -77,12 +113,15 @@ def main() -> int:
     p.add_argument("goal", nargs=3, type=float)
     p.add_argument("--timeout", type=float, default=20.0)
     sub.add_parser("train").add_argument("name")
+    sub.add_parser("replicas").add_argument("count", type=int)
     args = parser.parse_args()
     with SkillClient(timeout=10.0) as client:
         if args.cmd == "wait":
             for service in args.services:
                 client.wait_for(service, timeout=120)
             out = {"alive": args.services}
+        elif args.cmd == "replicas":
+            out = replicas(client, args.count)
         elif args.cmd == "execute":
             out = execute(client, args.goal, args.timeout)
         else:

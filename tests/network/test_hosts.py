@@ -4,7 +4,7 @@ mode behind its host's router with its own identity:
 
     control: router, simulator, the client (tests/network/drive.py)
     skills:  router, skill server
-    trainer: router, trainer
+    trainer: router, trainer (and, for the last test, a replica skill server)
 """
 
 from __future__ import annotations
@@ -27,6 +27,10 @@ ROUTER_TLS_PORT = 7448
 LOCAL_PORT = 7447  # each namespace has its own loopback, so every host uses the default port
 CUT_S = 2.0  # s the skill server's host is off the network
 GOAL = (0.5, 0.2, 0.3)  # m, reachable, about 0.2 m from the start pose
+# s without a fresh answer while moving, over the whole execution (test_failover.py bounds a
+# window around the kill by 0.3 s): on this shared 2-core machine busy moments alone make runs
+# of 0.15-0.3 s (measured 0.29 s at a load of 15); the execution aborts only after 1 s.
+MAX_STALE_RUN = 0.5
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +61,11 @@ def cell(tmp_path_factory):
                     "trainer": hosts.start("trainer", ["-m", "apps.cli", "serve", "trainer"],
                                            envs["trainer"], "trainer")}
         drive(hosts, envs["control"], "wait", "sim", "skill_server", "trainer", timeout=150)
+        # Alive is not yet serving: the first answers across the routers can take over a
+        # second after the token (seen: an execution right after it aborted, never answered).
+        assert drive(hosts, envs["control"], "replicas", "1", timeout=150) == \
+            {"alive": 1, "answers": 1}
+        hosts.envs = envs  # the replica test starts a second skill server on the trainer host
         yield hosts, envs["control"], services
     finally:
         hosts.close()
@@ -114,5 +123,41 @@ def test_cut_link_holds_the_robot_and_everything_serves_again_without_a_restart(
         assert out["status"] == "aborted" and "silent" in out["reason"], out
         assert out["final_speed"] < 1e-3, out  # braked to rest
     assert all(p.poll() is None for p in services.values()), "a service died or restarted"
+    again = drive(hosts, env, "execute", *map(str, GOAL))
+    assert again["status"] == "succeeded", again
+
+
+def test_cut_link_to_the_replica_in_use_aborts_nothing(cell):
+    """A second skill server (a replica) on the trainer host; the skill host's link cut for
+    2 s during an execution. Every query reaches both replicas and the simulator takes the
+    first answer (docs/reliability.md "Replicas"), so the execution goes on through the
+    replica with no abort and no longer without a fresh answer than in a quiet moment; when
+    the link is back both replicas serve, with the same processes."""
+    hosts, env, services = cell
+    replica = hosts.start("trainer", ["-m", "apps.cli", "serve", "skill-server"],
+                          hosts.envs["trainer"], "skill-server-replica")
+    assert drive(hosts, env, "replicas", "2", timeout=150) == {"alive": 2, "answers": 2}
+    run = subprocess.Popen(["ip", "netns", "exec", hosts.ns("control"), sys.executable,
+                            "tests/network/drive.py", "execute", "0.5", "-0.2", "0.3"],
+                           env=env, cwd=netns.REPO, stdout=subprocess.PIPE, text=True)
+    try:
+        assert run.stdout.readline().strip() == "started"
+        time.sleep(0.3)  # moving now
+        hosts.link("skills", up=False)
+        time.sleep(CUT_S)
+        hosts.link("skills", up=True)
+        out = json.loads(run.communicate(timeout=60)[0].strip().splitlines()[-1])
+    finally:
+        hosts.link("skills", up=True)
+        if run.poll() is None:
+            run.kill()
+    print(f"replica link cut: {out['status']}, longest without a fresh answer "
+          f"{out['longest_stale_s']:.3f} s, {out['duration']:.2f} s of execution")
+    assert out["status"] == "succeeded", out
+    assert out["over_limits"] == [], out
+    assert out["longest_stale_s"] <= MAX_STALE_RUN, out
+    assert out["duration"] > 0.3, out  # the cut came during the execution
+    assert all(p.poll() is None for p in (*services.values(), replica))
+    assert drive(hosts, env, "replicas", "2") == {"alive": 2, "answers": 2}
     again = drive(hosts, env, "execute", *map(str, GOAL))
     assert again["status"] == "succeeded", again

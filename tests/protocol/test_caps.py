@@ -23,6 +23,7 @@ def test_every_key_has_its_cap(prefix):
     assert cap_of(k.velocity("train")) >= LARGEST_VELOCITY_QUERY  # a skill named like a key
     assert cap_of(k.model("grasp")) == cap_of(k.train()) == LINK_MAX_MESSAGE_BYTES - 1024 ** 2
     assert cap_of(k.info("grasp")) == cap_of(k.skills()) == cap_of(k.train_cancel("j")) == 4096
+    assert cap_of(k.demos("grasp")) == 4096
     assert cap_of(k.robot("panda", "execute")) == 16 * 1024
     assert cap_of(k.goal("panda", "g", "shift")) == 64 * 1024
     assert cap_of(f"{prefix}/unknown/thing") == CAPS[-1][1]

@@ -195,3 +195,22 @@ def test_concurrent_queries_each_get_their_own_answer(server):
     for i in range(len(x)):
         assert answers[i] is not None, f"query {i} got an error"
         np.testing.assert_allclose(answers[i][0], expected[i], rtol=1e-12, atol=1e-15)
+
+
+def test_the_demonstrations_of_a_shipped_skill_are_served(server):
+    """Beside skills/shipped/grasp.rsds lies grasp_demos.npz: the server sends its positions
+    (few enough to go unthinned); the built-in skill has none, and says so."""
+    from services.skill_server.server import SHIPPED
+
+    client, _ = server
+    recorded = np.load(SHIPPED / "grasp_demos.npz")
+    count = sum(1 for k in recorded.files if k.startswith("positions_"))
+    info = client.info("grasp")
+    assert info.demos == count > 0
+    demos = client.demonstrations("grasp")
+    assert len(demos) == count
+    for i, x in enumerate(demos):
+        np.testing.assert_array_equal(x, recorded[f"positions_{i}"])
+    assert client.info("geodesic").demos == 0
+    with pytest.raises(SkillNotFound, match="not known to this server"):
+        client.demonstrations("geodesic")

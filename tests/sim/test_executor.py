@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -261,3 +262,55 @@ def test_pipelined_lockstep_converges_reproducibly_one_period_behind(robot, skil
         runs.append(ex.records().measured)
     # the same answers, whatever their delay
     np.testing.assert_allclose(runs[0], runs[1], atol=1e-12)
+
+
+class _OutOfOrderSource:
+    """Answers each query from a thread of its own after a random delay, so that a later
+    query often answers before an earlier one; `poll_next` waits for the oldest."""
+
+    def __init__(self, fn, seed: int = 0):
+        self._fn = fn
+        self._rng = np.random.default_rng(seed)
+        self._pending: list[tuple[threading.Event, list]] = []
+
+    def submit(self, x):
+        done, slot = threading.Event(), []
+        delay = float(self._rng.uniform(0.0, 1e-3))
+
+        def answer():
+            time.sleep(delay)
+            slot.append(np.asarray(self._fn(np.array(x)), dtype=float))
+            done.set()
+
+        threading.Thread(target=answer, daemon=True).start()
+        self._pending.append((done, slot))
+
+    def poll(self, timeout=0.0):
+        raise AssertionError("a pipeline of depth 2 must take its answers in order")
+
+    def poll_next(self, timeout=0.0):
+        done, slot = self._pending.pop(0)
+        return slot[0] if done.wait(timeout) else None
+
+
+@pytest.mark.timeout(90)
+def test_a_deeper_pipeline_takes_its_answers_in_order_and_converges(robot, skill):
+    """``pipeline_depth=2``: two queries travel while the physics steps, each answer is used
+    two query periods late, and the run is the same whichever answer arrives first."""
+    attractor, velocity = skill
+    options = ExecutorOptions(pipeline=True, pipeline_depth=2)
+    runs = []
+    for source in (FunctionSource(velocity), _OutOfOrderSource(velocity)):
+        robot.reset()
+        ex = Executor(robot, source, GOAL, attractor, options=options)
+        assert ex.run() is ExecutionStatus.SUCCEEDED, ex.reason
+        assert_converged(ex, GOAL, "pipelined, depth 2")
+        assert_jerk_within_limits(ex)
+        assert ex.answers == ex.ticks - 2  # the last two answers are never needed
+        runs.append(ex.records().measured)
+    np.testing.assert_array_equal(runs[0], runs[1])
+    with ThreadedSource(velocity) as newest_only, pytest.raises(ValueError,
+                                                                 match="answers in order"):
+        Executor(robot, newest_only, GOAL, attractor, options=options)
+    with pytest.raises(ValueError, match="pipeline_depth"):
+        ExecutorOptions(pipeline=True, pipeline_depth=5)

@@ -92,3 +92,77 @@ def test_velocity_mse_and_off_manifold():
     p = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.5]], dtype=torch.float64)
     assert max_off_manifold(S2, p) == pytest.approx(0.5)
     assert max_off_manifold(Euclidean(3), p) == 0.0
+
+
+# --- the study's rollouts on the compiled path ------------------------------------------------
+def _models():
+    from models import RSDS, EuclideanFlow
+    from models.manifolds import SPD
+
+    s3 = Sphere(3)
+    goal = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64)
+    return {"rsds-S3": RSDS(s3, goal, {"width": 16, "speed": 0.7}, seed=1),
+            "euclidean_flow-S3": EuclideanFlow(s3, goal, {"width": 16}, seed=2),
+            "projected-S3": EuclideanFlow(s3, goal, {"width": 16}, projected=True, seed=3),
+            "rsds-SPD2": RSDS(SPD(2), torch.eye(2, dtype=torch.float64).reshape(4),
+                              {"width": 8, "speed": 0.7}, seed=4)}
+
+
+@pytest.mark.parametrize("name", ["rsds-S3", "euclidean_flow-S3", "projected-S3", "rsds-SPD2"])
+def test_study_rollouts_match_the_torch_rollouts_and_success_rate(name):
+    """The study's rollouts (compiled velocities where supported; SPD falls back to torch)
+    are models.rollout's to rounding, and the success rate is models.success_rate's."""
+    from models.evaluate import rollout as torch_rollout
+    from models.evaluate import success_rate
+    from models.fast import compile_field
+    from skills import metrics
+
+    model = _models()[name]
+    supported = not name.endswith("SPD2")
+    if supported:
+        compile_field(model)  # raises if the compiled path does not take it
+    if supported:
+        assert metrics.velocity_function(model) != model.velocity
+    else:
+        with pytest.warns(RuntimeWarning, match="torch path"):
+            assert metrics.velocity_function(model) == model.velocity
+    g = torch.Generator().manual_seed(0)
+    n, steps = (12, 20) if supported else (3, 2)  # SPD's torch path is slow on a loaded CPU
+    x0 = model.manifold.random_uniform(n, generator=g, dtype=torch.float64,
+                                       center=model.attractor, radius=0.5)
+    ours = metrics.rollout(model, x0, 0.05, steps)
+    ref = torch_rollout(model, x0, 0.05, steps)
+    assert ours.shape == ref.shape == (steps + 1, n, model.manifold.ambient_dim)
+    assert torch.allclose(ours, ref, atol=1e-8, rtol=0)
+    assert torch.equal(metrics.rollout(model, x0, 0.05, steps, keep_path=False), ours[-1])
+    if name == "rsds-S3":  # the default schedule (400 steps), on the cheap geodesic field
+        from models import RSDS
+
+        geo = RSDS.geodesic(model.manifold, model.attractor, speed=0.7, goal_radius=0.05)
+        rate = metrics.stability(geo, n_starts=50, seed=0)
+        assert rate["success_rate"] == success_rate(geo, n_starts=50, seed=0) == 1.0
+        assert metrics.stability(geo, n_starts=50, seed=0, keep_paths=True)["success"].all()
+
+
+def test_compiled_velocities_of_non_finite_states_are_nan():
+    from skills import metrics
+
+    model = _models()["rsds-S3"]
+    x = model.manifold.random_uniform(4, generator=torch.Generator().manual_seed(1))
+    x[2] = float("nan")
+    v = metrics.velocity_function(model)(x)
+    assert torch.isnan(v[2]).all() and torch.isfinite(v[[0, 1, 3]]).all()
+    assert torch.allclose(v[[0, 1, 3]], model.velocity(x[[0, 1, 3]]), atol=1e-9, rtol=0)
+
+
+def test_a_compiled_field_that_disagrees_with_the_model_is_not_used(monkeypatch):
+    """The study checks the compiled path against the model before using it: a compiled
+    field of another model (as kernels that compute another field would be) is refused."""
+    from models.fast import compile_field
+    from skills import metrics
+
+    models_ = _models()
+    model, other = models_["rsds-S3"], models_["projected-S3"]
+    monkeypatch.setattr(metrics, "compile_field", lambda m: compile_field(other))
+    with pytest.warns(RuntimeWarning, match="differs from the model"):
+        assert metrics.velocity_function(model) == model.velocity

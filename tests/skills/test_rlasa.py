@@ -1,6 +1,8 @@
 """R-LASA on S^3 and SPD(2): every vendored shape loads onto its manifold with Log-map
 velocities and the goal; malformed files are refused naming the file and the demonstration."""
 
+import math
+
 import numpy as np
 import pytest
 import scipy.io
@@ -162,3 +164,31 @@ def test_no_common_goal_and_bad_arguments(tmp_path):
         args = {"shape": "GShape", **kwargs}
         with pytest.raises(ValueError, match=reason):
             load_rlasa(args.pop("shape"), **args)
+
+
+def _train_spd_gshape(epochs: int):
+    from models import train
+
+    skill = load_rlasa("GShape", "spd", subsample=20, unit_goal=True)
+    model = train(skill.train_demos, skill.manifold, method="rsds", epochs=epochs, lr=1e-2,
+                  lr_decay_epoch=0, seed=0, progress=False,
+                  samples_per_demo=None)
+    xs = torch.cat([x for x, _ in skill.train_demos])
+    with torch.no_grad():
+        y = model.psi(xs).reshape(-1, 2, 2)
+    return model, y
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_rsds_on_spd_trains_at_lr_1e_2_without_running_into_the_boundary():
+    """The study's learning rate on SPD(2): with the flow's output read as matrix entries,
+    psi ran into SPD's boundary within 4 epochs (loss NaN, psi(I) with determinant ~1e-4);
+    read in the affine-orthonormal frame (SPD.output_tangent_jvp) the loss falls and psi
+    stays well inside SPD on every training sample."""
+    model, y = _train_spd_gshape(12)
+    history = model.metadata["loss_history"]
+    assert len(history) == 12 and all(math.isfinite(v) for v in history)
+    assert history[-1] < 0.9 * history[0]
+    lam = torch.linalg.eigvalsh(y)
+    assert torch.isfinite(y).all() and (lam[:, 0] > 0.02 * lam[:, 1]).all()

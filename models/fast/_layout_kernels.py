@@ -1,0 +1,125 @@
+"""A model as two flat arrays, and the kernels' work arrays as one: cheap to hand to numba.
+
+A call into numba unboxes every array argument (~0.15 us each); the model as nested tuples of
+some 30 arrays cost ~4 us a call, a fifth of a query.  ``pack`` (Python, at compile_field)
+lays the model out as ``fp`` (float64: weights, RBF parameters, y*, attractor) and ``ip``
+(int64: sizes, flags and the three manifold layouts); ``unpack`` (numba) rebuilds the tuples
+that ``_field_kernels`` documents as views into them, for free.  ``carve`` does the same for
+one preallocated float64 work buffer of ``work_size`` elements (held per thread by
+``FastField``, so that no query allocates).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ._mlp_kernels import lanes_for
+
+# ip header: n, d, has_flow, n_charts, steps, rk4, width, hidden, 100 blocks + LB, F, MF, product,
+# centres, OF, project; then the layouts (flow: ftype, fstart, fsize, fdim; magnitude and
+# output: ftype, fstart, fsize)
+_HEADER = 15
+
+
+def pack(n, flow_layout, fdim, has_flow, net, charts, y_star, mag, out_layout, project):
+    """(fp, ip, y_star slice of fp) for ``unpack``; arguments as ``FastField`` builds them."""
+    w_in, b_in, w_hid, b_hid, w_out, b_out = net
+    (mt, ms, mz), product, centers, sigma, rbf_w, speed, kappa_max, goal_radius, att = mag
+    width = b_in.shape[0]
+    d = int(fdim.sum())
+    nb, lb = lanes_for(d)
+    head = [n, d, int(has_flow), *charts, width, w_hid.shape[0], nb * 100 + lb,
+            len(fdim), len(mt), int(product), centers.shape[0], len(out_layout[0]),
+            int(project)]
+    ip = np.concatenate([np.array(head, np.int64), *flow_layout, fdim, mt, ms, mz,
+                         *out_layout]).astype(np.int64)
+    parts = [w_in, b_in, w_hid, b_hid, w_out, b_out, y_star, centers, sigma, rbf_w,
+             np.array([speed, kappa_max, goal_radius]), att]
+    fp = np.concatenate([np.ravel(p).astype(np.float64) for p in parts])
+    y0 = sum(p.size for p in parts[:6])
+    return fp, ip, slice(y0, y0 + n)
+
+
+@njit(cache=True)
+def _take(a, off, rows, cols):
+    return a[off:off + rows * cols].reshape((rows, cols)), off + rows * cols
+
+
+@njit(cache=True)
+def _blocks(a, off, nb, rows, lb):
+    return a[off:off + nb * rows * lb].reshape((nb, rows, lb)), off + nb * rows * lb
+
+
+@njit(cache=True)
+def _ints(ip, off, m):
+    return ip[off:off + m], off + m
+
+
+@njit(cache=True)
+def unpack(fp, ip):
+    """The (psi, mag, output) tuples of ``_field_kernels`` as views into fp and ip."""
+    n, has_flow, n_charts, steps, rk4, width, hidden = ip[0], ip[2], ip[3], ip[4], ip[5], \
+        ip[6], ip[7]
+    nf, nm, product, n_c, no, project = ip[9], ip[10], ip[11], ip[12], ip[13], ip[14]
+    o = _HEADER
+    ft, o = _ints(ip, o, nf)
+    fs, o = _ints(ip, o, nf)
+    fz, o = _ints(ip, o, nf)
+    fdim, o = _ints(ip, o, nf)
+    mt, o = _ints(ip, o, nm)
+    ms, o = _ints(ip, o, nm)
+    mz, o = _ints(ip, o, nm)
+    ot, o = _ints(ip, o, no)
+    os_, o = _ints(ip, o, no)
+    oz, o = _ints(ip, o, no)
+    w_in, f = _take(fp, 0, width, n + 1)
+    b_in, f = _take(fp, f, 1, width)
+    w_hid = fp[f:f + hidden * width * width].reshape((hidden, width, width))
+    b_hid, f = _take(fp, f + hidden * width * width, hidden, width)
+    w_out, f = _take(fp, f, n, width)
+    b_out, f = _take(fp, f, 1, n)
+    y_star, f = _take(fp, f, 1, n)
+    centers, f = _take(fp, f, n_c, n)
+    sigma, f = _take(fp, f, 1, n_c)
+    rbf_w, f = _take(fp, f, 1, n_c)
+    net = (w_in, b_in[0], w_hid, b_hid, w_out, b_out[0])
+    psi = ((ft, fs, fz), fdim, has_flow != 0, net, (n_charts, steps, rk4 != 0), y_star[0])
+    mag = ((mt, ms, mz), product != 0, centers, sigma[0], rbf_w[0], fp[f], fp[f + 1],
+           fp[f + 2], fp[f + 3:f + 3 + n])
+    return psi, mag, ((ot, os_, oz), project != 0)
+
+
+def work_size(ip) -> int:
+    """Float64 elements of the work buffer of ``carve``."""
+    n, d, width, lanes, nf = (int(ip[i]) for i in (0, 1, 6, 8, 9))
+    lanes = (lanes // 100) * (lanes % 100)
+    return n * lanes + 2 * width * lanes + 3 * width + n + d * n + 4 * nf \
+        + 5 * n + 5 * d * n + 3 * d * n + n + d * d + d + 2 * n
+
+
+@njit(cache=True)
+def carve(work, ip):
+    """(wk, u, v) of ``_field_kernels.velocity_batch`` as views into ``work``."""
+    n, d, width, nb, lb, nf = ip[0], ip[1], ip[6], ip[8] // 100, ip[8] % 100, ip[9]
+    za, o = _blocks(work, 0, nb, n, lb)
+    a, o = _blocks(work, o, nb, width, lb)
+    b, o = _blocks(work, o, nb, width, lb)
+    tmp, o = _take(work, o, 2, width)
+    bits = work[o:o + width].view(np.int64)
+    z, o = _take(work, o + width, 1, n)
+    dz, o = _take(work, o, d, n)
+    cache, o = _take(work, o, nf, 4)
+    ws = (z[0], dz, cache, (za, a, b, tmp, bits))
+    flat, o = _take(work, o, 5, (1 + d) * n)  # c, w, inc, wt, acc, each with its frame
+    b = flat.reshape((5, 1 + d, n))
+    sw = (b[0, 0], b[1, 0], b[0, 1:], b[1, 1:], b[2, 0], b[2, 1:], b[3, 0], b[3, 1:], b[4, 0],
+          b[4, 1:], flat)
+    ex, o = _take(work, o, d, n)
+    fy, o = _take(work, o, d, n)
+    jex, o = _take(work, o, d, n)
+    lg, o = _take(work, o, 1, n)
+    mat, o = _take(work, o, d, d)
+    beta, o = _take(work, o, 1, d)
+    uv, o = _take(work, o, 2, n)
+    return (ws, sw, ex, fy, jex, lg[0], mat, beta[0]), uv[0], uv[1]
