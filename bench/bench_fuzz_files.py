@@ -76,8 +76,8 @@ def mutate_value(rng, value, depth: int = 0):
     return pick(rng, BAD_VALUES)
 
 
-def bad_model(rng, good: bytes, doc: dict) -> bytes:
-    kind = int(rng.integers(10))
+def damaged_bytes(rng, good: bytes, kind: int) -> bytes:
+    """A good file truncated (kind 0), with up to 20 bytes overwritten (1), or random bytes (2)."""
     if kind == 0:
         return good[: int(rng.integers(len(good)))]
     if kind == 1:
@@ -85,8 +85,13 @@ def bad_model(rng, good: bytes, doc: dict) -> bytes:
         for _ in range(int(rng.integers(1, 20))):
             data[int(rng.integers(len(data)))] = int(rng.integers(256))
         return bytes(data)
-    if kind == 2:
-        return rng.bytes(int(rng.integers(0, 4000)))
+    return rng.bytes(int(rng.integers(0, 4000)))
+
+
+def bad_model(rng, good: bytes, doc: dict) -> bytes:
+    kind = int(rng.integers(10))
+    if kind < 3:
+        return damaged_bytes(rng, good, kind)
     if kind == 3:
         return pick(rng, [b"\x80\x04\x95", b"PK\x03\x04", b""]) + good[: int(rng.integers(200))]
     if kind == 4:  # an extension type inside the document
@@ -169,15 +174,8 @@ def archive_bytes(entries: dict) -> bytes:
 
 def bad_demo_file(rng, good: bytes, entries: dict) -> bytes:
     kind = int(rng.integers(5))
-    if kind == 0:
-        return good[: int(rng.integers(len(good)))]
-    if kind == 1:
-        data = bytearray(good)
-        for _ in range(int(rng.integers(1, 20))):
-            data[int(rng.integers(len(data)))] = int(rng.integers(256))
-        return bytes(data)
-    if kind == 2:
-        return rng.bytes(int(rng.integers(0, 4000)))
+    if kind < 3:
+        return damaged_bytes(rng, good, kind)
     return archive_bytes(bad_archive(rng, entries))
 
 

@@ -89,8 +89,9 @@ def write_panels(path: Path, rows: list[dict], load_skill, model_dir: Path, *,
     plt = _plt()
     shapes = list(dict.fromkeys(r["shape"] for r in rows))
     seed = min(int(r["seed"]) for r in rows)
-    n_rows = math.ceil(len(shapes) / COLUMNS)
-    fig, axes = plt.subplots(n_rows, COLUMNS, figsize=(1.9 * COLUMNS, 2.1 * n_rows),
+    n_cols = min(COLUMNS, len(shapes))  # a short study is not a wide empty page
+    n_rows = math.ceil(len(shapes) / n_cols)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(max(1.9 * n_cols, 6.4), 2.1 * n_rows + 0.4),
                              squeeze=False)
     for ax in axes.flat[len(shapes):]:
         ax.axis("off")
@@ -101,8 +102,8 @@ def write_panels(path: Path, rows: list[dict], load_skill, model_dir: Path, *,
         _panel(ax, skill, learned, reproductions(geodesic_reference(skill), skill),
                _ratio(rows, shape, method), method)
     fig.suptitle(f"{METHOD_LABELS[method]} (blue) against the geodesic field (orange, dashed), "
-                 f"seed {seed}; demonstrations grey, the held-out one black; red title: DTWD "
-                 f"above {FIDELITY_TARGET:g} of the geodesic field's", fontsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
+                 f"seed {seed}\ndemonstrations grey, the held-out one black; red title: DTWD "
+                 f"above {FIDELITY_TARGET:g} of the geodesic field's", fontsize=7)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()))
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -98,12 +98,9 @@ def test_training_on_the_trainer_host_hot_swaps_the_model_on_the_skill_host(cell
     assert out["version"] >= 1 and out["served_version"] == out["version"], out
 
 
-def test_cut_link_holds_the_robot_and_everything_serves_again_without_a_restart(cell):
-    """2 s without the skill server's host: the simulator's velocity source falls silent; the
-    robot brakes to rest within its limits, and after the 1 s grace period the execution ends
-    ABORTED with the reason (docs/reliability.md). When the link is back, the same processes
-    serve a new execution."""
-    hosts, env, services = cell
+def _execute_through_a_cut(hosts, env) -> dict:
+    """An execution from the control host, the skill host's link cut for CUT_S once it moves;
+    drive.py's result (the link is up again whatever happens)."""
     run = subprocess.Popen(["ip", "netns", "exec", hosts.ns("control"), sys.executable,
                             "tests/network/drive.py", "execute", "0.5", "-0.2", "0.3"],
                            env=env, cwd=netns.REPO, stdout=subprocess.PIPE, text=True)
@@ -113,11 +110,20 @@ def test_cut_link_holds_the_robot_and_everything_serves_again_without_a_restart(
         hosts.link("skills", up=False)
         time.sleep(CUT_S)
         hosts.link("skills", up=True)
-        out = json.loads(run.communicate(timeout=60)[0].strip().splitlines()[-1])
+        return json.loads(run.communicate(timeout=60)[0].strip().splitlines()[-1])
     finally:
         hosts.link("skills", up=True)
         if run.poll() is None:
             run.kill()
+
+
+def test_cut_link_holds_the_robot_and_everything_serves_again_without_a_restart(cell):
+    """2 s without the skill server's host: the simulator's velocity source falls silent; the
+    robot brakes to rest within its limits, and after the 1 s grace period the execution ends
+    ABORTED with the reason (docs/reliability.md). When the link is back, the same processes
+    serve a new execution."""
+    hosts, env, services = cell
+    out = _execute_through_a_cut(hosts, env)
     assert out["over_limits"] == [], out
     if out["status"] != "succeeded":
         assert out["status"] == "aborted" and "silent" in out["reason"], out
@@ -137,20 +143,7 @@ def test_cut_link_to_the_replica_in_use_aborts_nothing(cell):
     replica = hosts.start("trainer", ["-m", "apps.cli", "serve", "skill-server"],
                           hosts.envs["trainer"], "skill-server-replica")
     assert drive(hosts, env, "replicas", "2", timeout=150) == {"alive": 2, "answers": 2}
-    run = subprocess.Popen(["ip", "netns", "exec", hosts.ns("control"), sys.executable,
-                            "tests/network/drive.py", "execute", "0.5", "-0.2", "0.3"],
-                           env=env, cwd=netns.REPO, stdout=subprocess.PIPE, text=True)
-    try:
-        assert run.stdout.readline().strip() == "started"
-        time.sleep(0.3)  # moving now
-        hosts.link("skills", up=False)
-        time.sleep(CUT_S)
-        hosts.link("skills", up=True)
-        out = json.loads(run.communicate(timeout=60)[0].strip().splitlines()[-1])
-    finally:
-        hosts.link("skills", up=True)
-        if run.poll() is None:
-            run.kill()
+    out = _execute_through_a_cut(hosts, env)
     print(f"replica link cut: {out['status']}, longest without a fresh answer "
           f"{out['longest_stale_s']:.3f} s, {out['duration']:.2f} s of execution")
     assert out["status"] == "succeeded", out
