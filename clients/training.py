@@ -90,8 +90,12 @@ class TrainingJob:
         self._subs = [session.declare_subscriber(self._progress_key, self._on_progress),
                       liveliness.declare_subscriber(self._trainer_token, self._on_trainer)]
         transport.track(self)
-        if not transport.alive(self._trainer_token):  # it may have gone before we subscribed
-            self._trainer_gone()
+        # it may have gone before we subscribed; but a fresh session's liveliness query can
+        # also come back empty before the token's declaration reached it, so a missing token
+        # is confirmed by asking the trainer for the job (`_poll`: gone only if nothing
+        # answers and the token is still missing)
+        if not transport.alive(self._trainer_token):
+            self._poll()
 
     # -- events (Zenoh threads: decode and store only) -------------------------------------
     def _on_progress(self, sample) -> None:
