@@ -36,13 +36,22 @@ def private_stack(*extra: list[str], skill_server: bool = True, pids: list | Non
     try:
         yield env
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop(procs)
+
+
+def stop(procs, timeout: float = 10.0) -> None:
+    """SIGTERM every process, then SIGKILL what has not exited ``timeout`` s later (named on
+    stderr: a service slow to stop is a finding)."""
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            print(f"pid {p.pid} still running {timeout:g} s after SIGTERM: killed",
+                  file=sys.stderr)
+            p.kill()
+            p.wait(10)
 
 
 def realtime(priority: int) -> bool:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import msgpack
 import numpy as np
-from _stack import REPO
+from _stack import REPO, stop
 
 from protocol import Keys, encode, encode_array, encode_with_array
 from protocol.messages import MAX_BATCH, SCHEMA_VERSION
@@ -207,15 +207,7 @@ def main() -> int:
                           "alive_after": {s: p.poll() is None for s, p in procs.items()},
                           "valid_request_after": valid}, indent=1))
     finally:
-        for p in procs.values():
-            p.terminate()
-        for p in procs.values():
-            try:
-                p.wait(30)
-            except subprocess.TimeoutExpired:  # reported: a service slow to stop is a finding
-                print(f"pid {p.pid} still running 30 s after SIGTERM: killed", file=sys.stderr)
-                p.kill()
-                p.wait(10)
+        stop(procs.values(), 30.0)
     return 0
 
 

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _stack import REPO
+from _stack import REPO, stop
 
 from protocol.config import ENV_CONFIG, ENV_PREFIX
 from services.launcher import private_env
@@ -142,13 +142,7 @@ def main() -> int:
                    alive_after={n: p.poll() is None for n, p in procs.items()})
         print(json.dumps(out, indent=1))
     finally:
-        for p in procs.values():
-            p.terminate()
-        for p in procs.values():
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop(procs.values(), 20.0)
     return 0 if out["succeeded"] == out["executions"] else 1
 
 

@@ -2,9 +2,10 @@
 
 import pytest
 import torch
+from pose_helper import R3S3, line_and_turn_demos
 
 from models import RSDS, TrainSettings, train
-from models.manifolds import Euclidean, Product, Sphere
+from models.manifolds import Sphere
 from models.rollout_loss import rollout_loss, rollout_windows
 
 S2 = Sphere(2)
@@ -103,24 +104,13 @@ def test_settings_are_validated_with_help():
 def test_train_records_both_parts_and_reaches_product_manifolds():
     """The trajectory loss is part of ``train`` on every manifold (here R3xS3, as the pose
     skills and the trainer use it), and can be switched off."""
-    m = Product(Euclidean(3), Sphere(3))
-    t = torch.linspace(0, 1, 30, dtype=torch.float64)[:, None]
-    demos = []
-    for k in range(2):
-        p = (1 - t) * torch.tensor([0.3, 0.1 * k, 0.2], dtype=torch.float64)
-        a = (1 - t) * (0.6 + 0.2 * k)
-        q = torch.cat([torch.zeros_like(a), torch.zeros_like(a), torch.sin(a / 2),
-                       torch.cos(a / 2)], dim=1)
-        x = torch.cat([p, q], dim=1)
-        v = torch.zeros_like(x)
-        v[:-1] = m.logmap(x[:-1], x[1:]) / (1 / 29)
-        demos.append((x, v))
+    demos = line_and_turn_demos(2, 30, 0.6)
     fast = dict(epochs=4, samples_per_demo=None, progress=False, check_invertibility=False)
-    on = train(demos, m, rollout_weight=1.0, rollout_start=0.5, rollout_horizon=3,
+    on = train(demos, R3S3, rollout_weight=1.0, rollout_start=0.5, rollout_horizon=3,
                **fast).metadata
     assert on["rollout_loss_final"] > 0 and on["velocity_loss_final"] > 0
     assert on["final_loss"] == pytest.approx(on["velocity_loss_final"]
                                              + on["rollout_loss_final"], rel=1e-9)
-    off = train(demos, m, **fast).metadata  # the default: off (docs/models.md "Fidelity")
+    off = train(demos, R3S3, **fast).metadata  # the default: off (docs/models.md "Fidelity")
     assert "rollout_loss_final" not in off and off["rollout_weight"] == 0.0
 

@@ -4,12 +4,12 @@ import math
 
 import pytest
 import torch
+from pose_helper import R3S3, line_and_turn_demos
 
 from models import RSDS, train
-from models.manifolds import Euclidean, Product, Sphere
+from models.manifolds import Sphere
 
 S2 = Sphere(2)
-R3S3 = Product(Euclidean(3), Sphere(3))
 FAST = dict(epochs=3, samples_per_demo=10, progress=False, check_invertibility=False)
 
 
@@ -74,17 +74,7 @@ def test_seeds_are_reproducible_and_dtypes(demos):
 
 def test_trains_on_r3xs3():
     """Synthetic pose demos: a straight line in R^3 and a rotation about z, to one goal."""
-    t = torch.linspace(0, 1, 50, dtype=torch.float64)[:, None]
-    demos = []
-    for k in range(3):
-        p = (1 - t) * torch.tensor([0.3, 0.1 * k, 0.2], dtype=torch.float64)
-        ang = (1 - t) * (0.5 + 0.2 * k)
-        q = torch.cat([torch.zeros_like(t), torch.zeros_like(t), torch.sin(ang / 2),
-                       torch.cos(ang / 2)], dim=1)
-        x = torch.cat([p, q], dim=1)
-        v = torch.zeros_like(x)
-        v[:-1] = R3S3.logmap(x[:-1], x[1:]) / (1 / 49)
-        demos.append((x, v))
+    demos = line_and_turn_demos(3, 50, 0.5)
     model = train(demos, R3S3, epochs=5, samples_per_demo=20, progress=False)
     assert model.hyper["width"] == 16
     x = R3S3.random_uniform(10, generator=torch.Generator().manual_seed(0), center=model.attractor)
