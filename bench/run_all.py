@@ -28,6 +28,7 @@ BENCHES = {
     "lockstep_zenoh_grasp_rt": ["bench_lockstep_zenoh.py", "--skill", "grasp", *RT],
     "lockstep_zenoh_geodesic_rt": ["bench_lockstep_zenoh.py", "--skill", "geodesic", *RT],
     "training": ["bench_training.py"],
+    "dashboard_render": ["bench_dashboard_render.py"],  # needs Debian's chromium (make browser)
 }
 QUICK = {**{k: ["--seconds", "2"] for k in BENCHES if k.startswith("zenoh_rtt")},
          **{k: ["--ticks", "1000", "--repeats", "1"] for k in BENCHES if k.startswith("lockstep")}}

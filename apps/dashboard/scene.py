@@ -14,6 +14,7 @@ the origin); viser wants quaternions as (w, x, y, z): `wxyz` converts.
 from __future__ import annotations
 
 import collections
+import time
 from functools import partial
 from pathlib import Path
 
@@ -23,6 +24,10 @@ import viser
 TRAIL_POINTS = 600  # positions kept of the executed path (about 20 s at 30 Hz)
 TRAIL_CHUNK = 40  # positions per trail piece: only the newest piece is resent as it grows
 TRAIL_MIN_STEP = 0.002  # m: a new trail point only when the tool moved that far
+# s between two sends of the growing piece: a resend is a new line geometry in the page (upload
+# and remount), which at every 40 Hz update cost a software-rendered page about a fifth of its
+# frame rate (bench/bench_dashboard_render.py); the robot itself is still sent every update
+TRAIL_SEND_PERIOD = 0.1
 MAX_FACES = 1000  # triangles per mesh of the URDF, after simplification
 DEMO_COLOR = (150, 90, 210)  # the demonstrations' lines (violet: apart from trail and field)
 FINGER_OPENING = 0.04  # m per finger: the URDF's finger joint, shown open (not simulated)
@@ -111,6 +116,8 @@ class RobotScene:
         self._pieces: collections.deque = collections.deque()  # finished pieces' nodes
         self._trail_node = None  # the newest piece's node
         self._trail_count = 0  # pieces made (their names)
+        self._trail_unsent = False  # the newest piece has points the page has not got
+        self._trail_sent_at = 0.0  # time.monotonic() of its last send
         self._last_point = np.zeros(3)  # where the newest finished piece ends
         self._field_node = None
         self._demos_node = None
@@ -138,17 +145,22 @@ class RobotScene:
             node.remove()
         self._pieces.clear()
         self._trail.clear()
+        self._trail_unsent = False
         if self._trail_node is not None:
             self._trail_node.visible = False
 
     def _extend_trail(self, p: np.ndarray) -> None:
-        if self._trail and np.linalg.norm(p - self._trail[-1]) < TRAIL_MIN_STEP:
+        if not self._trail or np.linalg.norm(p - self._trail[-1]) >= TRAIL_MIN_STEP:
+            if not self._trail and self._pieces:  # a new piece goes on from the previous one
+                self._trail.append(self._last_point)
+            self._trail.append(p)
+            self._trail_unsent = True
+        finished = len(self._trail) >= TRAIL_CHUNK
+        now = time.monotonic()
+        if len(self._trail) < 2 or not self._trail_unsent or (
+                not finished and now - self._trail_sent_at < TRAIL_SEND_PERIOD):
             return
-        if not self._trail and self._pieces:  # a new piece goes on from the previous one
-            self._trail.append(self._last_point)
-        self._trail.append(p)
-        if len(self._trail) < 2:
-            return
+        self._trail_unsent, self._trail_sent_at = False, now
         segments = _segments(np.asarray(self._trail))
         if self._trail_node is None:
             self._trail_count += 1
@@ -158,7 +170,7 @@ class RobotScene:
         else:
             self._trail_node.points = segments
             self._trail_node.visible = True
-        if len(self._trail) >= TRAIL_CHUNK:  # finished: never sent again
+        if finished:  # never sent again
             self._pieces.append(self._trail_node)
             self._last_point, self._trail_node = p, None
             self._trail = []
