@@ -46,7 +46,7 @@ def sample(pid: int) -> dict:
 
 
 def one_execution(client, rng: np.random.Generator, skill: str, index: int) -> dict:
-    from clients import Pose
+    from clients import InvalidRequest, Pose
 
     if index % RESET_EVERY == 0:
         client.reset()
@@ -61,7 +61,12 @@ def one_execution(client, rng: np.random.Generator, skill: str, index: int) -> d
             break
         if what == "shift":
             shifted = np.clip(goal + rng.uniform(-SHIFT_MAX, SHIFT_MAX, 3), GOAL_LOW, GOAL_HIGH)
-            run.shift_goal(Pose(tuple(shifted), HAND_DOWN))
+            try:
+                run.shift_goal(Pose(tuple(shifted), HAND_DOWN))
+            except InvalidRequest as exc:  # ended between the check and the shift: refused
+                if "has ended" not in str(exc):
+                    raise
+                break
         else:
             direction = rng.normal(size=3)
             force = direction / np.linalg.norm(direction) * rng.uniform(10.0, 25.0)
