@@ -68,9 +68,13 @@ class Result:
                    msg.get("model_version"), records)
 
 
-# s without any simulator answering for a goal after which the execution counts as ended with
-# it: longer than a router's reconnection, shorter than anyone would wait on a dead robot.
+# s without any simulator answering for a goal, while our session is linked, after which the
+# execution counts as ended with it: shorter than anyone would wait on a dead robot.
 SIM_GONE_AFTER = 1.0
+# s a client-mode session may be without its router (the host's router restarting under the
+# process manager: a second or two) before the execution counts as lost with the link; while
+# unlinked, the simulator's silence is not counted (it runs on, behind the same router).
+ROUTER_GONE_AFTER = 15.0
 
 
 class Execution:
@@ -88,6 +92,7 @@ class Execution:
         self._feedback: Feedback | None = None
         self._final: dict | None = None
         self._silent_since: float | None = None  # when the simulator stopped answering
+        self._unlinked_since: float | None = None  # when our session lost its router
         self.history: list[Feedback] = []
         key = transport.keys.goal(robot, goal_id, "feedback")
         self._sub = transport.session.declare_subscriber(key, self._on_feedback)
@@ -151,16 +156,32 @@ class Execution:
         """The simulator's summary of the goal; once the simulator is gone (nothing answers for
         SIM_GONE_AFTER s, or a restarted one does not know the goal) an ABORTED end of our own
         from the last feedback, so that a dead simulator never leaves a caller waiting."""
+        if not self._transport.linked():  # a query now would only wait out its timeout
+            return self._unlinked()
         try:
             msg = self._transport.request(key, {})
         except (ServiceUnavailable, SkillNotFound) as exc:
+            if isinstance(exc, ServiceUnavailable) and not self._transport.linked():
+                return self._unlinked()
             now = time.monotonic()
+            self._unlinked_since = None
             self._silent_since = self._silent_since or now
             if isinstance(exc, ServiceUnavailable) and now - self._silent_since < SIM_GONE_AFTER:
                 return {"status": ExecutionStatus.EXECUTING.value}
             return self._lost(f"the simulator is gone ({exc}); the execution ended with it")
-        self._silent_since = None
+        self._silent_since = self._unlinked_since = None
         return msg
+
+    def _unlinked(self) -> dict:
+        """Our session has no router: the simulator's silence is not counted (it runs on,
+        behind the same router) until the link is back, or ROUTER_GONE_AFTER has passed."""
+        now = time.monotonic()
+        self._unlinked_since = self._unlinked_since or now
+        self._silent_since = None
+        if now - self._unlinked_since < ROUTER_GONE_AFTER:
+            return {"status": ExecutionStatus.EXECUTING.value}
+        return self._lost(f"no link to the Zenoh router for {ROUTER_GONE_AFTER:.0f} s; the "
+                          "execution's end is unknown")
 
     def _lost(self, reason: str) -> dict:
         fb = self._feedback

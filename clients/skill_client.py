@@ -18,7 +18,7 @@ from clients.teach import TeachSession
 from clients.training import Progress, TrainingJob, demos_message, manifold_spec
 from clients.transport import Transport, VelocityCall, check_timeout
 from protocol import Keys, decode_array, encode_with_array
-from protocol.config import key_prefix, zenoh_config
+from protocol.config import key_prefix, mode, zenoh_config
 from protocol.connect import open_session
 from protocol.keys import check_name
 
@@ -77,9 +77,10 @@ class SkillClient:
         check_timeout(timeout)  # before a session is opened for nothing
         keys = Keys(prefix or key_prefix())
         # identity "client": its credentials in a cell (docs/services.md "Cells")
-        session = open_session(zenoh_config(role="client", endpoint=endpoint, path=config,
-                                            identity="client"), identity="client")
-        self._transport = Transport(session, keys, timeout)
+        conf = zenoh_config(role="client", endpoint=endpoint, path=config, identity="client")
+        client_mode = mode(conf) == "client"  # read before the session takes the config
+        session = open_session(conf, identity="client")
+        self._transport = Transport(session, keys, timeout, client_mode=client_mode)
         self._request = self._transport.request
         self._velocity_calls: dict[str, VelocityCall] = {}  # skill name -> what its calls reuse
 

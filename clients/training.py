@@ -25,6 +25,10 @@ from clients.transport import Transport
 from protocol import JOB_TERMINAL, JobStatus, decode, encode_array
 
 POLL_PERIOD = 1.0  # s: without news, ask the trainer (a lost sample must not hang a wait)
+# s that asking finds neither the trainer nor its token, while our session is linked, before the
+# job counts as failed with its trainer: one query can fail in the instant a router dies, before
+# the session sees its link gone.
+TRAINER_GONE_AFTER = 1.0
 
 
 class TrainingFailed(RSDSError):
@@ -81,6 +85,7 @@ class TrainingJob:
         self.trainer = trainer
         self._cond = threading.Condition()
         self._latest = first
+        self._silent_since: float | None = None  # when asking first found no trainer
         self._events: queue.Queue[Progress] = queue.Queue()
         self._events.put(first)
         session = transport.session
@@ -93,7 +98,7 @@ class TrainingJob:
         # it may have gone before we subscribed; but a fresh session's liveliness query can
         # also come back empty before the token's declaration reached it, so a missing token
         # is confirmed by asking the trainer for the job (`_poll`: gone only if nothing
-        # answers and the token is still missing)
+        # answers and the token stays missing, TRAINER_GONE_AFTER)
         if not transport.alive(self._trainer_token):
             self._poll()
 
@@ -173,18 +178,33 @@ class TrainingJob:
         return self._latest
 
     def _poll(self) -> None:
+        if not self._transport.linked():  # a query now would only wait out its timeout
+            self._silent_since = None
+            return
         try:
             msg = self._transport.request(self._progress_key, {}, None)
         except ServiceUnavailable:  # no trainer answers for the job any more
-            if not self.done and not self._transport.alive(self._trainer_token):
-                self._trainer_gone()
+            self._unanswered()
             return
         except RSDSError:
             return
+        self._silent_since = None
         try:
             self._update(Progress.from_msg(msg))
         except (KeyError, TypeError, ValueError):
             pass
+
+    def _unanswered(self) -> None:
+        """Nothing answered for the job: its trainer is gone if its token is too, for
+        TRAINER_GONE_AFTER, and our session is linked (a restarting router takes every token
+        with it; the session reconnects by itself, deploy/service.json5)."""
+        if self.done or self._transport.alive(self._trainer_token) or not self._transport.linked():
+            self._silent_since = None
+            return
+        now = time.monotonic()
+        self._silent_since = self._silent_since or now
+        if now - self._silent_since >= TRAINER_GONE_AFTER:
+            self._trainer_gone()
 
     def close(self) -> None:
         subs, self._subs = self._subs, []

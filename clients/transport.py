@@ -33,10 +33,12 @@ class Transport:
     Package-level: made by `SkillClient`; a user never builds one.
     """
 
-    def __init__(self, session: zenoh.Session, keys: Keys, timeout: float):
+    def __init__(self, session: zenoh.Session, keys: Keys, timeout: float, *,
+                 client_mode: bool = False):
         self.session = session
         self.keys = keys
         self.timeout = check_timeout(timeout)
+        self.client_mode = client_mode  # Zenoh client mode: every query goes through a router
         self._open: set = set()  # executions and jobs holding subscribers, closed with us
         self._queriers: dict[tuple[str, float], zenoh.Querier] = {}  # (key, timeout) -> querier
 
@@ -105,6 +107,12 @@ class Transport:
         """Whether a liveliness token (``keys.alive(...)``) is declared now."""
         replies = self.session.liveliness().get(token, timeout=self.timeout)
         return any(r.ok is not None for r in replies)
+
+    def linked(self) -> bool:
+        """False while a client-mode session has no router (the host's router restarts and
+        the session reconnects by itself, deploy/service.json5): then nothing answers, and
+        that says nothing about the services."""
+        return not self.client_mode or bool(list(self.session.info.routers_zid()))
 
     # -- open handles -----------------------------------------------------------------------
     def track(self, handle) -> None:

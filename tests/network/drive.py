@@ -6,6 +6,7 @@ line per result (and ``started`` once an execution is accepted).
     python tests/network/drive.py execute X Y Z [--timeout S]
     python tests/network/drive.py train NAME
     python tests/network/drive.py replicas N     (until N skill servers are alive)
+    python tests/network/drive.py gone SERVICE   (until no SERVICE is alive: its session closed)
 """
 
 from __future__ import annotations
@@ -105,6 +106,16 @@ def replicas(client: SkillClient, count: int, timeout: float = 120) -> dict:
         time.sleep(0.2)
 
 
+def gone(client: SkillClient, service: str, timeout: float = 60) -> dict:
+    """Wait until no ``service`` is alive (its liveliness token ended: its session, or a router
+    between, closed); the seconds waited."""
+    start = time.monotonic()
+    while service in client.services(timeout=2.0) and time.monotonic() - start < timeout:
+        time.sleep(0.1)
+    return {"gone": service not in client.services(timeout=2.0),
+            "after_s": time.monotonic() - start}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -114,6 +125,7 @@ def main() -> int:
     p.add_argument("--timeout", type=float, default=20.0)
     sub.add_parser("train").add_argument("name")
     sub.add_parser("replicas").add_argument("count", type=int)
+    sub.add_parser("gone").add_argument("service")
     args = parser.parse_args()
     with SkillClient(timeout=10.0) as client:
         if args.cmd == "wait":
@@ -122,6 +134,8 @@ def main() -> int:
             out = {"alive": args.services}
         elif args.cmd == "replicas":
             out = replicas(client, args.count)
+        elif args.cmd == "gone":
+            out = gone(client, args.service)
         elif args.cmd == "execute":
             out = execute(client, args.goal, args.timeout)
         else:

@@ -108,7 +108,7 @@ def check_store(root: Path) -> dict[str, list[int]]:
 
 def serves_again(client: SkillClient) -> None:
     """An execution succeeds within the limits, and the trainer answers."""
-    wait_until(lambda: _answers(client), RESTART_BOUND, interval=0.5, what="velocity answered")
+    wait_until(lambda: answers(client), RESTART_BOUND, interval=0.5, what="velocity answered")
     client.wait_for("skill_server", "sim", "trainer", timeout=RESTART_BOUND)
     client.reset()  # from home: the last execution may have ended at GOAL
     run = client.execute("geodesic", GOAL, timeout=20)
@@ -117,7 +117,7 @@ def serves_again(client: SkillClient) -> None:
     assert limits_check(result.records)["over_limits"] == []
 
 
-def _answers(client: SkillClient) -> bool:
+def answers(client: SkillClient) -> bool:
     try:
         return client.velocity("geodesic", [0.4, 0.1, 0.3, 1.0, 0.0, 0.0, 0.0]).shape == (7,)
     except Exception:
@@ -158,11 +158,11 @@ def test_kill_9_of_the_skill_server(stack):
     version = job.result(timeout=180)  # the trainer is untouched: the job finishes
     wait_restarted(supervised, "skill-server", old)
     serves_again(client)
-    wait_until(lambda: _served(client, "faultss") == version, 30.0, what="new model served")
+    wait_until(lambda: served_version(client, "faultss") == version, 30.0, what="new model served")
     assert check_store(supervised.root)["faultss"] == [version]
 
 
-def _served(client: SkillClient, skill: str):
+def served_version(client: SkillClient, skill: str):
     try:
         return client.velocity_with_version(skill, [0.0, 0.0, 1.0]).model_version
     except Exception:
@@ -214,6 +214,6 @@ def test_kill_9_of_the_simulator(stack):
     wait_restarted(supervised, "sim", old)
     client.wait_for("sim", timeout=RESTART_BOUND)
     serves_again(client)
-    assert _served(client, "faultsim") == version
+    assert served_version(client, "faultsim") == version
     assert check_store(supervised.root)["faultsim"] == [version]
     assert np.isfinite(client.state()["twist"]).all()
