@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_inference.py [--single-repeats 3000] [--torch-repeats 30]
                                               [--no-cold-compile] [--torch-threads 1]
-                                              [--baseline DIR]
+                                              [--baseline DIR | --baseline-rev REV]
 
 Models: RSDS on S^2 (width 32) and on R^3 x S^3 (width 16), the default chart method
 (4 charts x 8 Euler steps, 3 hidden tanh layers, 20 RBF centres), weights of trained scale.
@@ -18,9 +18,12 @@ Models: RSDS on S^2 (width 32) and on R^3 x S^3 (width 16), the default chart me
                  shapes (2 FLOPs each; the manifold steps, tanh and pullback not counted: a
                  lower bound), the FLOP/s this gives at the fast path's median, and the
                  machine's peak (cores x GHz x DP FLOPs per cycle from /proc/cpuinfo's flags).
-  baseline       with --baseline DIR: DIR is another copy of the ``models/fast`` package (for
-                 instance an older commit's: ``git show REV:models/fast/X.py`` for each file
-                 into DIR), timed in the same run and interleaved with the current one.
+  baseline       with --baseline DIR: DIR is another copy of the ``models/fast`` package,
+                 timed in the same run and interleaved with the current one; --baseline-rev
+                 REV makes that copy from a commit (``git show REV:models/fast/...`` into a
+                 temporary directory, its ``from ..`` imports made absolute).
+  velocity_into  the single-state figure without ``velocity``'s Python around the kernel
+                 (caller-owned buffers, as the skill server calls it): the wrapper's share.
 Both paths are single-threaded unless --torch-threads says otherwise for the training path;
 at N = 10,000 the fast path is also timed with ``velocity(x, threads=2)`` ("fast_threads2",
 wall time only: the work runs on pool threads).
@@ -137,6 +140,18 @@ def cold_compile_seconds() -> dict:
     return {k: round(v, 2) for k, v in r.items()}
 
 
+def baseline_from_rev(rev: str, into: Path) -> str:
+    """A copy of models/fast at commit ``rev`` in ``into`` (read-only git commands)."""
+    names = subprocess.run(["git", "ls-tree", "--name-only", f"{rev}:models/fast"], cwd=REPO,
+                           capture_output=True, text=True, check=True).stdout.split()
+    into.mkdir(parents=True, exist_ok=True)
+    for name in (n for n in names if n.endswith(".py")):
+        src = subprocess.run(["git", "show", f"{rev}:models/fast/{name}"], cwd=REPO,
+                             capture_output=True, text=True, check=True).stdout
+        (into / name).write_text(src.replace("from ..", "from models."))
+    return str(into)
+
+
 def load_baseline(path: str | None):
     """The compile_field of a copy of the models/fast package at ``path`` (or None)."""
     if not path:
@@ -188,6 +203,27 @@ def flop_rate(model, median_us: float, machine: dict) -> dict:
             "fraction_of_peak": round(rate / machine["peak_gflops_one_core"], 4)}
 
 
+def single_state(fast, old, slow, pool, repeats: int, torch_repeats: int) -> dict:
+    """One state a call: the fast path (and the baseline, interleaved), the fast path through
+    ``velocity_into`` (no Python around the kernel) and the training path."""
+    singles = [pool[i:i + 1].copy() for i in range(200)]
+    # agreement on the pool (a check that the benchmark times the same maths)
+    err = float(np.abs(fast.velocity(pool[:2000]) - slow(torch.from_numpy(pool[:2000]))
+                       .numpy()).max())
+    time_calls(fast.velocity, singles, 200)  # warm-up
+    f, b = interleaved(fast, old, singles, repeats)
+    bufs = [(a, np.empty_like(a), np.empty_like(a)) for a in singles]
+    into = stats_us(time_calls(lambda a: fast.velocity_into(*a), bufs, repeats))
+    s = stats_us(time_calls(slow, [torch.from_numpy(a) for a in singles], torch_repeats))
+    out = {"fast": f, "fast_velocity_into": into, "training_path": s,
+           "speedup_median": round(s["median_us"] / f["median_us"], 1),
+           "max_abs_diff_2000_states": err}
+    if old is not None:
+        out["baseline"] = b
+        out["baseline_over_fast_median"] = round(b["median_us"] / f["median_us"], 2)
+    return out
+
+
 def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int,
          baseline: str | None = None) -> dict:
     torch.set_num_threads(torch_threads)
@@ -202,25 +238,13 @@ def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int
         old = old_compile(model) if old_compile else None
         gen = torch.Generator().manual_seed(3)
         pool = manifold.random_uniform(10_000, generator=gen, center=model.attractor).numpy()
-        singles = [pool[i:i + 1].copy() for i in range(200)]
-        singles_t = [torch.from_numpy(s) for s in singles]
 
         def slow(x, model=model):  # this case's model (timed before the loop moves on)
             with torch.no_grad():
                 return model.velocity(x)
 
-        # agreement on the pool (a check that the benchmark times the same maths)
-        err = float(np.abs(fast.velocity(pool[:2000]) - slow(torch.from_numpy(pool[:2000]))
-                           .numpy()).max())
-        time_calls(fast.velocity, singles, 200)  # warm-up
-        f, b = interleaved(fast, old, singles, single_repeats)
-        s = stats_us(time_calls(slow, singles_t, torch_repeats))
-        single[name] = {"fast": f, "training_path": s,
-                        "speedup_median": round(s["median_us"] / f["median_us"], 1),
-                        "max_abs_diff_2000_states": err}
-        if old is not None:
-            single[name]["baseline"] = b
-            single[name]["baseline_over_fast_median"] = round(b["median_us"] / f["median_us"], 2)
+        single[name] = single_state(fast, old, slow, pool, single_repeats, torch_repeats)
+        f = single[name]["fast"]
         flops[name] = flop_rate(model, f["median_us"], flops["machine"])
         thr[name] = {}
         for n in BATCH_SIZES:
@@ -257,6 +281,11 @@ if __name__ == "__main__":
     p.add_argument("--baseline", default=None,
                    help="a directory with another copy of the models/fast package to time "
                         "side by side")
+    p.add_argument("--baseline-rev", default=None,
+                   help="a git revision whose models/fast to time side by side")
     a = p.parse_args()
-    print(json.dumps(main(a.single_repeats, a.torch_repeats, not a.no_cold_compile,
-                          a.torch_threads, a.baseline), indent=2))
+    with tempfile.TemporaryDirectory(prefix="rsds-baseline-") as tmp:
+        base = baseline_from_rev(a.baseline_rev, Path(tmp) / "fast") if a.baseline_rev \
+            else a.baseline
+        print(json.dumps(main(a.single_repeats, a.torch_repeats, not a.no_cold_compile,
+                              a.torch_threads, base), indent=2))

@@ -12,6 +12,9 @@ tuples (built by ``field.FastField``):
     output (lay, project): the data manifold and whether the velocity is projected onto it
 
 Work arrays are views into one buffer preallocated per thread (``_layout_kernels.carve``).
+``velocity_batch`` first takes every argument as a borrowed array (``_simd.borrowed``: no
+owner), so that none of the views and calls below touches a reference count; ``chart_field``
+(with the MLP and the manifold verbs it calls) is inlined into the step loop.
 """
 
 from __future__ import annotations
@@ -34,10 +37,11 @@ from ._manifold_kernels import (
     unit_log,
 )
 from ._mlp_kernels import mlp_jvp
+from ._simd import borrowed
 
 
 # --- the discrete psi with its exact differential (flow.integrate) -------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def chart_field(lay, net, c, w, t, dc, dw, at_centre, out, dout, ws):
     """F_c(w, t) and its derivative into out, dout (``flow.chart_field``);
     ws = (z, dz, cache, mlp work)."""
@@ -201,9 +205,11 @@ def direction(x, psi, wk, y, u):
 
 @njit(cache=True, nogil=True)
 def velocity_batch(xs, out, ys, fp, ip, work):
-    """Velocities of a batch xs (N, n) into out (N, n) and psi(xs) into ys (N, n).  Returns
+    """Velocities of a batch xs (N, n) into out (N, n) and psi(xs) into ys (>= N, n).  Returns
     the index of the first state whose pullback matrix was singular (its row of out is NaN),
     or -1.  fp, ip: the model (``_layout_kernels.pack``); work: its work buffer."""
+    xs, out, ys, fp, ip, work = (borrowed(xs), borrowed(out), borrowed(ys), borrowed(fp),
+                                 borrowed(ip), borrowed(work))  # no reference counts inside
     psi, mag, output = unpack(fp, ip)
     (ot, os_, oz), project = output
     wk, u, v = carve(work, ip)

@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._mlp_kernels import lanes_for
+from ._mlp_kernels import padded
 
-# ip header: n, d, has_flow, n_charts, steps, rk4, width, hidden, 100 blocks + LB, F, MF, product,
+# ip header: n, d, has_flow, n_charts, steps, rk4, U, hidden, P, F, MF, product,
 # centres, OF, project; then the layouts (flow: ftype, fstart, fsize, fdim; magnitude and
 # output: ftype, fstart, fsize)
 _HEADER = 15
@@ -24,31 +24,44 @@ _HEADER = 15
 
 def pack(n, flow_layout, fdim, has_flow, net, charts, y_star, mag, out_layout, project):
     """(fp, ip, y_star slice of fp) for ``unpack``; arguments as ``FastField`` builds them."""
-    w_in, b_in, w_hid, b_hid, w_out, b_out = net
     (mt, ms, mz), product, centers, sigma, rbf_w, speed, kappa_max, goal_radius, att = mag
-    width = b_in.shape[0]
+    net = _transposed(net)
     d = int(fdim.sum())
-    nb, lb = lanes_for(d)
-    head = [n, d, int(has_flow), *charts, width, w_hid.shape[0], nb * 100 + lb,
+    head = [n, d, int(has_flow), *charts, net[0].shape[1], net[2].shape[0], net[5].shape[1],
             len(fdim), len(mt), int(product), centers.shape[0], len(out_layout[0]),
             int(project)]
     ip = np.concatenate([np.array(head, np.int64), *flow_layout, fdim, mt, ms, mz,
                          *out_layout]).astype(np.int64)
-    parts = [w_in, b_in, w_hid, b_hid, w_out, b_out, y_star, centers, sigma, rbf_w,
+    parts = [*net, y_star, centers, sigma, rbf_w,
              np.array([speed, kappa_max, goal_radius]), att]
     fp = np.concatenate([np.ravel(p).astype(np.float64) for p in parts])
     y0 = sum(p.size for p in parts[:6])
     return fp, ip, slice(y0, y0 + n)
 
 
+def _transposed(net):
+    """The torch-layout network as ``_mlp_kernels`` wants it (its docstring): transposed,
+    fan_out padded to a multiple of 8; in the order ``unpack`` reads them (b_out, of n
+    elements, before the padded w_out)."""
+    w_in, b_in, w_hid, b_hid, w_out, b_out = net
+    width, n = b_in.shape[0], b_out.shape[0]
+    u, p = padded(width), padded(n)
+    wi = np.zeros((n + 1, u))
+    wi[:, :width] = w_in.T
+    bi = np.zeros(u)
+    bi[:width] = b_in
+    wh = np.zeros((w_hid.shape[0], u, u))
+    wh[:, :width, :width] = np.transpose(w_hid, (0, 2, 1))
+    bh = np.zeros((w_hid.shape[0], u))
+    bh[:, :width] = b_hid
+    wo = np.zeros((u, p))
+    wo[:width, :n] = w_out.T
+    return wi, bi, wh, bh, b_out, wo
+
+
 @njit(cache=True)
 def _take(a, off, rows, cols):
     return a[off:off + rows * cols].reshape((rows, cols)), off + rows * cols
-
-
-@njit(cache=True)
-def _blocks(a, off, nb, rows, lb):
-    return a[off:off + nb * rows * lb].reshape((nb, rows, lb)), off + nb * rows * lb
 
 
 @njit(cache=True)
@@ -59,8 +72,8 @@ def _ints(ip, off, m):
 @njit(cache=True)
 def unpack(fp, ip):
     """The (psi, mag, output) tuples of ``_field_kernels`` as views into fp and ip."""
-    n, has_flow, n_charts, steps, rk4, width, hidden = ip[0], ip[2], ip[3], ip[4], ip[5], \
-        ip[6], ip[7]
+    n, has_flow, n_charts, steps, rk4, width, hidden, pn = ip[0], ip[2], ip[3], ip[4], ip[5], \
+        ip[6], ip[7], ip[8]
     nf, nm, product, n_c, no, project = ip[9], ip[10], ip[11], ip[12], ip[13], ip[14]
     o = _HEADER
     ft, o = _ints(ip, o, nf)
@@ -73,12 +86,12 @@ def unpack(fp, ip):
     ot, o = _ints(ip, o, no)
     os_, o = _ints(ip, o, no)
     oz, o = _ints(ip, o, no)
-    w_in, f = _take(fp, 0, width, n + 1)
+    w_in, f = _take(fp, 0, n + 1, width)
     b_in, f = _take(fp, f, 1, width)
     w_hid = fp[f:f + hidden * width * width].reshape((hidden, width, width))
     b_hid, f = _take(fp, f + hidden * width * width, hidden, width)
-    w_out, f = _take(fp, f, n, width)
     b_out, f = _take(fp, f, 1, n)
+    w_out, f = _take(fp, f, width, pn)
     y_star, f = _take(fp, f, 1, n)
     centers, f = _take(fp, f, n_c, n)
     sigma, f = _take(fp, f, 1, n_c)
@@ -92,25 +105,24 @@ def unpack(fp, ip):
 
 def work_size(ip) -> int:
     """Float64 elements of the work buffer of ``carve``."""
-    n, d, width, lanes, nf = (int(ip[i]) for i in (0, 1, 6, 8, 9))
-    lanes = (lanes // 100) * (lanes % 100)
-    return n * lanes + 2 * width * lanes + 3 * width + n + d * n + 4 * nf \
+    n, d, width, pn, nf = (int(ip[i]) for i in (0, 1, 6, 8, 9))
+    lanes = d + 1
+    return lanes * (n + 2 * width + pn) + n + d * n + 4 * nf \
         + 5 * n + 5 * d * n + 3 * d * n + n + d * d + d + 2 * n
 
 
 @njit(cache=True)
 def carve(work, ip):
     """(wk, u, v) of ``_field_kernels.velocity_batch`` as views into ``work``."""
-    n, d, width, nb, lb, nf = ip[0], ip[1], ip[6], ip[8] // 100, ip[8] % 100, ip[9]
-    za, o = _blocks(work, 0, nb, n, lb)
-    a, o = _blocks(work, o, nb, width, lb)
-    b, o = _blocks(work, o, nb, width, lb)
-    tmp, o = _take(work, o, 2, width)
-    bits = work[o:o + width].view(np.int64)
-    z, o = _take(work, o + width, 1, n)
+    n, d, width, pn, nf = ip[0], ip[1], ip[6], ip[8], ip[9]
+    za, o = _take(work, 0, d + 1, n)
+    a, o = _take(work, o, d + 1, width)
+    b, o = _take(work, o, d + 1, width)
+    zo, o = _take(work, o, d + 1, pn)
+    z, o = _take(work, o, 1, n)
     dz, o = _take(work, o, d, n)
     cache, o = _take(work, o, nf, 4)
-    ws = (z[0], dz, cache, (za, a, b, tmp, bits))
+    ws = (z[0], dz, cache, (za, a, b, zo))
     flat, o = _take(work, o, 5, (1 + d) * n)  # c, w, inc, wt, acc, each with its frame
     b = flat.reshape((5, 1 + d, n))
     sw = (b[0, 0], b[1, 0], b[0, 1:], b[1, 1:], b[2, 0], b[2, 1:], b[3, 0], b[3, 1:], b[4, 0],

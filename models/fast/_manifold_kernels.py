@@ -6,6 +6,11 @@ A manifold is a *layout*: per factor its type (``EUCLID`` or ``SPHERE``), first 
 coordinate and number of coordinates (``ftype, fstart, fsize``), and for ``tangent_basis``
 the intrinsic dimensions ``fdim``.  A frame is a (k, n) array of k directional derivatives;
 products carry the full frame through every factor, as ``Product._map_jvp`` does.
+
+The verbs of every chart step (the series, ``expmap_jvp``, ``proju_jvp_inplace``,
+``chart_velocity_jvp_inplace``) are inlined into their caller by numba (``inline="always"``):
+a call passes each array as some ten machine words and kept the values out of registers, and
+the step is only a few hundred operations.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ LOG_SERIES_BELOW = 1e-4  # sphere._LOG_SERIES_BELOW[float64]
 
 
 # --- scalar series (models/manifolds/_series.py) -------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def cos_sinc_q2(s):
     """cos(r), sin(r)/r, (r cos r - sin r)/r^3 at s = r^2 (``_series.cos_sinc_q2``)."""
     if s < SERIES_BELOW:
@@ -42,7 +47,7 @@ def cos_sinc_q2(s):
     return cos, sinc, (cos - sinc) / s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def dq2_ds(s, sinc, q2):
     """d q2 / d(r^2) (``_series.dq2_ds``)."""
     if s < SERIES_BELOW:
@@ -190,7 +195,7 @@ def proju_inplace(ftype, fstart, fsize, x, v):
 
 
 # --- differentials (manifolds: expmap_jvp / chart_map_jvp, proju_jvp, chart_velocity_jvp) ------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
     """z = Exp_c(w) and dz along the frames dc, dw; cache[f] = (s, cos, sinc, q2)."""
     kd = dc.shape[0]
@@ -224,7 +229,7 @@ def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
                 dz[k, i] = cos * dc[k, i] + (sinc * dw[k, i] + ds * radial)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def proju_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
     """(v, dv) <- (proju_x(v), its derivative along the frames dx, dv) (``Sphere.proju_jvp``)."""
     kd = dx.shape[0]
@@ -250,7 +255,7 @@ def proju_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
             v[i] = v[i] - xv * x[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, xi, dc, dw, dxi, cache):
     """(xi, dxi) <- F = D Log_c(Exp_c(w))[xi] and its derivative (``Sphere.chart_velocity_jvp``;
     the identity on Euclidean factors).  ``cache`` from ``expmap_jvp`` at (c, w)."""

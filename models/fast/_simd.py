@@ -1,27 +1,43 @@
-"""One explicit-SIMD primitive for the MLP's lane layout, written as LLVM IR (numba intrinsic).
+"""The kernel's primitives written as LLVM IR (numba intrinsics): the MLP's register tiles, its
+vectorised tanh and activation (``tanh8``, ``activate8``), and ``borrowed`` (an array without
+its reference count).
 
-``lane_row4/8(w, o, nin, src, dst)``: dst[o, :] <- sum_{i < nin} w[o, i] src[i, :] for
-C-contiguous float64 w (rows, >= nin), src (>= nin, LB) and dst (rows, LB), LB = 4 or 8 lanes;
-``lane_scale4/8(h, o, g)``: h[o, :] *= g.
+``tile(wt, nin, o0, src, l0, lg, nv, dst)``: for the lanes l0 <= l < l0 + lg and the output
+units o0 <= o < o0 + 8 nv,
+
+    dst[l, o] <- sum_{i < nin} src[l, i] wt[i, o]
+
+for C-contiguous float64 wt (>= nin, units), src (lanes, >= nin) and dst (lanes, units); nv is
+1, 2 or 4 (8, 16 or 32 units) and lg 1 to 8 (at most 4 when nv = 4).  Other values do nothing.
 
 Why IR: numba compiles with LLVM's SLP vectoriser off (numba #8705), and the loop vectoriser
-only vectorises the innermost loop, so written in Python the LB accumulators of a row stay
-scalar (or LLVM vectorises the reduction over i with strided loads and shuffles).  Here they
-are LB / 4 vector registers of <4 x double>, each input a broadcast and one fused multiply-add
-a register: ~3x the Python loop's speed on a 16 x 16 x 8 product.  The lanes never mix, so
-each lane is exactly the sum that a scalar loop in the order i = 0, 1, ... would give (with
-fused multiply-adds).
+only vectorises the innermost loop, so written in Python the accumulators of a tile stay
+scalar or round-trip through memory.  Here they are lg x nv registers of <8 x double> (AVX-512:
+32 registers hold the largest tile, 16 accumulators and its weights), each weight row a vector
+load shared by the lg lanes, each src element a broadcast, one fused multiply-add a register:
+about 50 GFLOP/s (0.12 us) on a 32 x 32 layer of 3 lanes, 2.5x the previous kernel's
+row-at-a-time products over 4 padded lanes.  The terms are
+added in the order i = 0, 1, ..., so every element is exactly the sum that a scalar loop with
+fused multiply-adds would give.
 """
 
 from __future__ import annotations
+
+import math
 
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
 
+VEC = 8  # doubles a register (AVX-512); LLVM splits them on a narrower machine
 _F64 = ir.DoubleType()
-_V4 = ir.VectorType(_F64, 4)
+_V = ir.VectorType(_F64, VEC)
+_I64 = ir.IntType(64)
+_I32 = ir.IntType(32)
+# (nv, lg) shapes of a tile: 8 nv units x lg lanes, at most 16 accumulators
+SHAPES = [(nv, lg) for nv in (1, 2, 4) for lg in range(1, 9) if nv * lg <= 16]
 
 
 def _data(context, builder, ty, value):
@@ -29,95 +45,180 @@ def _data(context, builder, ty, value):
     return ary.data, cgutils.unpack_tuple(builder, ary.shape)
 
 
-def _row_codegen(nvec):
-    """The codegen of a row of LB = 4 nvec lanes."""
-    def codegen(context, builder, sig, args):
-        wty, _, _, sty, dty = sig.args
-        w, o, nin, src, dst = args
-        wp, wshape = _data(context, builder, wty, w)
-        sp, sshape = _data(context, builder, sty, src)
-        dp, dshape = _data(context, builder, dty, dst)
-        zero = ir.Constant(_V4, [0.0] * 4)
-        accs = [cgutils.alloca_once_value(builder, zero) for _ in range(nvec)]  # -> registers
-        fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_V4, [_V4] * 3),
-                                             "llvm.fma.v4f64")
-        wrow = builder.gep(wp, [builder.mul(o, wshape[1])])
-        with cgutils.for_range(builder, nin) as loop:
-            i = loop.index
-            wv = builder.load(builder.gep(wrow, [i]))
-            bc = builder.insert_element(ir.Constant(_V4, ir.Undefined), wv, _I32(0))
-            bc = builder.shuffle_vector(bc, ir.Constant(_V4, ir.Undefined),
-                                        ir.Constant(ir.VectorType(ir.IntType(32), 4), [0] * 4))
-            srow = builder.gep(sp, [builder.mul(i, sshape[1])])
-            for h, acc in enumerate(accs):
-                sv = builder.load(_vec_at(builder, srow, h), align=8)
-                builder.store(builder.call(fma, [bc, sv, builder.load(acc)]), acc)
-        drow = builder.gep(dp, [builder.mul(o, dshape[1])])
-        for h, acc in enumerate(accs):
-            builder.store(builder.load(acc), _vec_at(builder, drow, h), align=8)
-        return context.get_dummy_value()
-    return codegen
-
-
-def _scale_codegen(nvec):
-    """The codegen of h[o, :LB] *= g, LB = 4 nvec."""
-    def codegen(context, builder, sig, args):
-        h, o, g = args
-        hp, hshape = _data(context, builder, sig.args[0], h)
-        bc = builder.insert_element(ir.Constant(_V4, ir.Undefined), g, _I32(0))
-        bc = builder.shuffle_vector(bc, ir.Constant(_V4, ir.Undefined),
-                                    ir.Constant(ir.VectorType(ir.IntType(32), 4), [0] * 4))
-        row = builder.gep(hp, [builder.mul(o, hshape[1])])
-        for j in range(nvec):
-            vp = _vec_at(builder, row, j)
-            builder.store(builder.fmul(bc, builder.load(vp, align=8)), vp, align=8)
-        return context.get_dummy_value()
-    return codegen
-
-
-def _I32(v):
-    return ir.Constant(ir.IntType(32), v)
+def _broadcast(builder, x):
+    v = builder.insert_element(ir.Constant(_V, ir.Undefined), x, ir.Constant(_I32, 0))
+    return builder.shuffle_vector(v, ir.Constant(_V, ir.Undefined),
+                                  ir.Constant(ir.VectorType(_I32, VEC), [0] * VEC))
 
 
 def _vec_at(builder, row, h):
-    """The h-th <4 x double> of a row of doubles."""
-    return builder.bitcast(builder.gep(row, [ir.Constant(ir.IntType(64), 4 * h)]),
-                           _V4.as_pointer())
+    """The h-th <8 x double> of a row of doubles."""
+    return builder.bitcast(builder.gep(row, [ir.Constant(_I64, VEC * h)]), _V.as_pointer())
 
 
-def _signature(w, src, dst):
+def _emit_tile(builder, fma, w, s, d, nin, o0, l0, nv, lg, accs):
+    """One (nv, lg) tile; w, s, d: (data pointer, row stride) of wt, src, dst."""
+    for lane in accs[:lg]:
+        for acc in lane[:nv]:
+            builder.store(ir.Constant(_V, [0.0] * VEC), acc)
+    srows = [builder.gep(s[0], [builder.mul(builder.add(l0, ir.Constant(_I64, k)), s[1])])
+             for k in range(lg)]
+    with cgutils.for_range(builder, nin) as loop:
+        i = loop.index
+        wrow = builder.gep(w[0], [builder.add(builder.mul(i, w[1]), o0)])
+        wv = [builder.load(_vec_at(builder, wrow, h), align=8) for h in range(nv)]
+        for k in range(lg):
+            x = _broadcast(builder, builder.load(builder.gep(srows[k], [i])))
+            for h in range(nv):
+                acc = accs[k][h]
+                builder.store(builder.call(fma, [x, wv[h], builder.load(acc)]), acc)
+    for k in range(lg):
+        drow = builder.gep(d[0], [builder.add(builder.mul(builder.add(l0, ir.Constant(_I64, k)),
+                                                          d[1]), o0)])
+        for h in range(nv):
+            builder.store(builder.load(accs[k][h]), _vec_at(builder, drow, h), align=8)
+
+
+def _tile_codegen(context, builder, sig, args):
+    wty, _, _, sty, _, _, _, dty = sig.args
+    wt, nin, o0, src, l0, lg, nv, dst = args
+    wp, wsh = _data(context, builder, wty, wt)
+    sp, ssh = _data(context, builder, sty, src)
+    dp, dsh = _data(context, builder, dty, dst)
+    fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_V, [_V] * 3),
+                                         f"llvm.fma.v{VEC}f64")
+    accs = [[cgutils.alloca_once(builder, _V) for _ in range(4)] for _ in range(8)]  # registers
+    end = builder.append_basic_block("tile.end")
+    switch = builder.switch(builder.add(builder.mul(nv, ir.Constant(_I64, 16)), lg), end)
+    for nvc, lgc in SHAPES:
+        case = builder.append_basic_block(f"tile.{nvc}x{lgc}")
+        switch.add_case(ir.Constant(_I64, 16 * nvc + lgc), case)
+        builder.position_at_end(case)
+        _emit_tile(builder, fma, (wp, wsh[1]), (sp, ssh[1]), (dp, dsh[1]), nin, o0, l0, nvc,
+                   lgc, accs)
+        builder.branch(end)
+    builder.position_at_end(end)
+    return context.get_dummy_value()
+
+
+@intrinsic
+def tile(typingctx, wt, nin, o0, src, l0, lg, nv, dst):
+    """dst[l0:l0+lg, o0:o0+8nv] <- src[l0:l0+lg, :nin] @ wt[:nin, o0:o0+8nv] (module
+    docstring; no checks of the shapes)."""
     if not all(isinstance(a, types.Array) and a.ndim == 2 and a.layout == "C"
-               and a.dtype == types.float64 for a in (w, src, dst)):
+               and a.dtype == types.float64 for a in (wt, src, dst)):
         return None
-    return types.void(w, types.intp, types.intp, src, dst)
+    return types.void(wt, types.intp, types.intp, src, types.intp, types.intp, types.intp,
+                      dst), _tile_codegen
+
+
+# --- tanh and the activation of a lane block -----------------------------------------------------
+LOG2E = 1.4426950408889634
+LN2_HI = 6.93147180369123816490e-01  # fdlibm's split of ln 2: LN2_HI * k is exact for k < 2^11
+LN2_LO = 1.90821492927058770002e-10
+SHIFTER = 6755399441055744.0  # 1.5 * 2^52: x + SHIFTER rounds x to an integer in the low bits
+_EXP_TAYLOR = [1.0 / math.factorial(j) for j in range(14)]  # e^r to r^13
+
+
+def _const(v):
+    return ir.Constant(_V, [v] * VEC)
+
+
+def _emit_tanh(builder, fma, x):
+    """tanh of a <8 x double> (``_mlp_kernels.tanh_into`` gives the maths and its error).
+
+    k = round(y log2 e) with the shifter: two adds instead of two integer conversions, and
+    k's bits are the low bits of the shifted sum.  (Estrin's scheme for e^r, four dependent
+    levels instead of Horner's thirteen, measured 2-3% faster per MLP and raised the largest
+    error from 2.2e-16 to 3.0e-16: not kept.)"""
+    ax = builder.call(cgutils.get_or_insert_function(
+        builder.module, ir.FunctionType(_V, [_V]), f"llvm.fabs.v{VEC}f64"), [x])
+    y = builder.fmul(ax, _const(2.0))
+    y = builder.select(builder.fcmp_ordered("<", y, _const(40.0)), y, _const(40.0))
+    shifted = builder.call(fma, [y, _const(LOG2E), _const(SHIFTER)])
+    kf = builder.fsub(shifted, _const(SHIFTER))
+    r = builder.call(fma, [builder.fneg(kf), _const(LN2_HI), y])
+    r = builder.call(fma, [builder.fneg(kf), _const(LN2_LO), r])
+    p = _const(_EXP_TAYLOR[13])
+    for c in _EXP_TAYLOR[12::-1]:  # Horner, r^13 down to 1
+        p = builder.call(fma, [p, r, _const(c)])
+    vi64 = ir.VectorType(_I64, VEC)
+    bits = builder.shl(builder.add(builder.bitcast(shifted, vi64),
+                                   ir.Constant(vi64, [1023] * VEC)),
+                       ir.Constant(vi64, [52] * VEC))  # the low bits of shifted are k
+    scale = builder.bitcast(bits, _V)  # 2^k
+    t = builder.fsub(_const(1.0), builder.fdiv(_const(2.0),
+                                               builder.call(fma, [p, scale, _const(1.0)])))
+    return builder.select(builder.fcmp_ordered(">=", x, _const(0.0)), t, builder.fneg(t))
+
+
+def _fma(builder):
+    return cgutils.get_or_insert_function(builder.module, ir.FunctionType(_V, [_V] * 3),
+                                          f"llvm.fma.v{VEC}f64")
+
+
+def _tanh8_codegen(context, builder, sig, args):
+    x, i, out = args
+    xp, _ = _data(context, builder, sig.args[0], x)
+    op, _ = _data(context, builder, sig.args[2], out)
+    v = builder.load(builder.bitcast(builder.gep(xp, [i]), _V.as_pointer()), align=8)
+    t = _emit_tanh(builder, _fma(builder), v)
+    builder.store(t, builder.bitcast(builder.gep(op, [i]), _V.as_pointer()), align=8)
+    return context.get_dummy_value()
 
 
 @intrinsic
-def lane_row4(typingctx, w, o, nin, src, dst):
-    """dst[o, :4] <- w[o, :nin] @ src[:nin, :4] (module docstring; no checks of the shapes)."""
-    return _signature(w, src, dst), _row_codegen(1)
+def tanh8(typingctx, x, i, out):
+    """out[i:i+8] <- tanh(x[i:i+8]) for C-contiguous float64 vectors (no checks)."""
+    if not all(isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C"
+               and a.dtype == types.float64 for a in (x, out)):
+        return None
+    return types.void(x, types.intp, out), _tanh8_codegen
+
+
+def _activate8_codegen(context, builder, sig, args):
+    h, o, nl = args
+    hp, hsh = _data(context, builder, sig.args[0], h)
+    p0 = builder.bitcast(builder.gep(hp, [o]), _V.as_pointer())
+    t = _emit_tanh(builder, _fma(builder), builder.load(p0, align=8))
+    builder.store(t, p0, align=8)
+    g = builder.fsub(_const(1.0), builder.fmul(t, t))  # tanh' = 1 - tanh^2
+    with cgutils.for_range(builder, builder.sub(nl, ir.Constant(_I64, 1))) as loop:
+        row = builder.add(loop.index, ir.Constant(_I64, 1))
+        pk = builder.bitcast(builder.gep(hp, [builder.add(builder.mul(row, hsh[1]), o)]),
+                             _V.as_pointer())
+        builder.store(builder.fmul(builder.load(pk, align=8), g), pk, align=8)
+    return context.get_dummy_value()
 
 
 @intrinsic
-def lane_row8(typingctx, w, o, nin, src, dst):
-    """dst[o, :8] <- w[o, :nin] @ src[:nin, :8] (module docstring; no checks of the shapes)."""
-    return _signature(w, src, dst), _row_codegen(2)
-
-
-def _scale_signature(h, g):
+def activate8(typingctx, h, o, nl):
+    """h[0, o:o+8] <- tanh(h[0, o:o+8]) and h[1:nl, o:o+8] *= 1 - tanh^2 (the value lane and
+    the direction lanes of ``_mlp_kernels``), h C-contiguous float64 (lanes, units)."""
     if not (isinstance(h, types.Array) and h.ndim == 2 and h.layout == "C"
-            and h.dtype == types.float64 and g == types.float64):
+            and h.dtype == types.float64):
         return None
-    return types.void(h, types.intp, types.float64)
+    return types.void(h, types.intp, types.intp), _activate8_codegen
+
+
+# --- arrays without a reference count ---------------------------------------------------------
+def _borrowed_codegen(context, builder, sig, args):
+    src = context.make_array(sig.args[0])(context, builder, args[0])
+    out = context.make_array(sig.return_type)(context, builder)
+    populate_array(out, data=src.data, shape=src.shape, strides=src.strides,
+                   itemsize=src.itemsize, meminfo=None)
+    return out._getvalue()
 
 
 @intrinsic
-def lane_scale4(typingctx, h, o, g):
-    """h[o, :4] *= g."""
-    return _scale_signature(h, g), _scale_codegen(1)
+def borrowed(typingctx, a):
+    """The array a without its memory owner: the same data, shape and strides, no meminfo.
 
-
-@intrinsic
-def lane_scale8(typingctx, h, o, g):
-    """h[o, :8] *= g."""
-    return _scale_signature(h, g), _scale_codegen(2)
+    Why: numba increments and decrements an array's reference count (an atomic operation,
+    ~20 cycles) wherever a view or an argument changes hands, some 40 times in one chart step
+    of the kernel: about a third of a query.  Views of a borrowed array carry no owner either,
+    and NRT skips them.  Valid while the caller holds a (the kernel's arguments: for the whole
+    call)."""
+    if not isinstance(a, types.Array):
+        return None
+    return a(a), _borrowed_codegen

@@ -128,17 +128,22 @@ class FastField:
     def _scratch(self, n: int):
         """This thread's (work buffer, ys buffer of >= n rows): allocated once, reused."""
         local = self._local
-        work = getattr(local, "work", None)
-        if work is None:
+        try:
+            work, ys = local.work, local.ys
+        except AttributeError:  # this thread's first call
             work = local.work = np.zeros(self._work_size)
-            local.ys = np.empty((1, self.ambient_dim))
-        if local.ys.shape[0] < n:
-            local.ys = np.empty((max(n, 2 * local.ys.shape[0]), self.ambient_dim))
-        return work, local.ys
+            ys = local.ys = np.empty((1, self.ambient_dim))
+        if ys.shape[0] < n:
+            ys = local.ys = np.empty((max(n, 2 * ys.shape[0]), self.ambient_dim))
+        return work, ys
 
     def _kernel(self, xs, out, ys=None):
-        work, scratch = self._scratch(0 if ys is not None else xs.shape[0])
-        ys = scratch[:xs.shape[0]] if ys is None else ys
+        """The compiled call; ys defaults to this thread's scratch (the kernel reads only its
+        first N rows, so it is passed whole: no view to make per call)."""
+        if ys is None:
+            work, ys = self._scratch(xs.shape[0])
+        else:
+            work = self._scratch(0)[0]
         return velocity_batch(xs, out, ys, self._fp, self._ip, work)
 
     def normalise_into(self, x: np.ndarray, atol: float, out: np.ndarray) -> int:
@@ -165,6 +170,13 @@ class FastField:
 
         ``threads`` > 1 splits a large batch (>= 64 states a thread, at most one thread a core)
         over a process-wide pool (the kernel releases the GIL); same result bit for bit."""
+        if (threads == 1 and type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 2
+                and x.shape[1] == self.ambient_dim and x.flags.c_contiguous):
+            out = np.empty_like(x)  # the serving case: nothing to convert or split
+            bad = self._kernel(x, out)
+            if bad >= 0:
+                _singular(bad)
+            return out
         x_in = np.asarray(x)
         if x_in.ndim != 2 or x_in.shape[1] != self.ambient_dim:
             raise ValueError(f"expected states of shape (N, {self.ambient_dim}) on "

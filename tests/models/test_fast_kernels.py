@@ -1,5 +1,6 @@
-"""The fast path's own parts: the polynomial tanh, the lane layout beyond one SIMD block, and
-the per-thread work buffers (reused between calls, never shared between threads).
+"""The fast path's own parts: the polynomial tanh, the lane layout beyond one SIMD block, the
+register tiles of a layer at every shape, widths padded to the tiles, and the per-thread work
+buffers (reused between calls, never shared between threads).
 
 The agreement with the training path on the paper's manifolds is tests/models/test_fast.py.
 """
@@ -7,12 +8,13 @@ The agreement with the training path on the paper's manifolds is tests/models/te
 import threading
 
 import numpy as np
+import pytest
 import torch
 from test_fast import assert_agrees, states, trained_looking
 
 from models import RSDS
 from models.fast import compile_field
-from models.fast._mlp_kernels import tanh_into
+from models.fast._mlp_kernels import dense, tanh_into
 from models.manifolds import Euclidean, Product, Sphere
 
 
@@ -66,3 +68,47 @@ def test_work_buffers_are_per_thread_and_survive_bad_states():
     with torch.no_grad():
         ref = model.velocity(torch.from_numpy(x)).numpy()
     assert np.abs(want - ref).max() <= 1e-9
+
+
+def test_layer_tiles_at_every_shape():
+    """One layer over 1-10 lanes and 8-40 units (tiles of 32, 16 and 8 units, lane groups of
+    up to 8, and two groups) is the matrix product, with each sum in the scalar order; the
+    activated form is tanh(value + bias) and the directions times 1 - tanh^2.  Rows and units
+    outside the asked-for block are left alone."""
+    rng = np.random.default_rng(40)
+    for units in (8, 16, 24, 32, 40):
+        for nl in range(1, 11):
+            nin = int(rng.integers(1, 34))
+            wt = rng.standard_normal((nin + 2, units))
+            src = rng.standard_normal((nl + 1, nin + 3))
+            dst = np.full((nl + 1, units), 7.0)
+            dense(wt, nin, src, nl, dst)
+            want = src[:nl, :nin] @ wt[:nin]
+            assert np.abs(dst[:nl] - want).max() <= 1e-13 * max(1.0, np.abs(want).max())
+            assert np.array_equal(dst[nl:], np.full((1, units), 7.0))
+
+
+@pytest.mark.parametrize("manifold,att,width", [
+    (Sphere(2), [0.0, 0.6, 0.8], 12),
+    (Product(Euclidean(3), Sphere(3)), [0.3, -0.2, 0.5, 0.0, 0.0, 0.6, 0.8], 20),
+])
+def test_widths_that_are_not_a_multiple_of_the_tile(manifold, att, width):
+    """Hidden units padded to a multiple of 8 (12 -> 16, 20 -> 24: tiles of 16 and 8) with
+    zero weights change nothing: still the training path to 1e-9."""
+    model = trained_looking(RSDS(manifold, att, {"width": width}, seed=41), seed=42)
+    assert_agrees(model, states(manifold, model.attractor, seed=43, n_uniform=500))
+
+
+def test_velocity_accepts_any_layout_and_does_not_keep_it():
+    """The no-copy path (C-contiguous float64) and the converting one (a strided view, a
+    list) give the same velocities; the returned array is new each call."""
+    model = trained_looking(RSDS(Sphere(2), [0.0, 0.6, 0.8], {"width": 8}, seed=44), seed=45)
+    fast = compile_field(model)
+    x = states(Sphere(2), model.attractor, seed=46, n_uniform=50)
+    want = fast.velocity(x)
+    wide = np.zeros((x.shape[0], 6))
+    wide[:, ::2] = x
+    assert np.array_equal(fast.velocity(wide[:, ::2]), want)
+    assert np.array_equal(fast.velocity(x.tolist()), want)
+    again = fast.velocity(x)
+    assert again is not want and np.array_equal(again, want)
