@@ -29,7 +29,7 @@ import time
 import urllib.request
 
 import numpy as np
-from _stack import cpu_seconds, private_stack
+from _stack import REPO, cpu_seconds, private_stack
 
 from services.launcher import free_port
 
@@ -47,16 +47,7 @@ HAND_DOWN = (1.0, 0.0, 0.0, 0.0)
 WARM_UP_S = 3.0  # s of the page before recording (its first frames compile shaders)
 STARTUP_S = 180  # s for the services and the dashboard to come up on a loaded machine
 
-TIMING_JS = """() => {
-  window.__rsds = [];
-  let last = null;
-  new MutationObserver(() => {
-    const el = document.getElementById('rsds-status');
-    const stamp = el && el.dataset.stamp;
-    if (stamp && stamp !== last) { last = stamp; window.__rsds.push([Date.now(), +stamp]); }
-  }).observe(document.body, {subtree: true, childList: true, attributes: true,
-                             characterData: true});
-}"""
+TIMING_JS = (REPO / "apps" / "dashboard" / "page_timing.js").read_text()
 
 
 def chromium_processes() -> dict[int, str]:

@@ -35,16 +35,7 @@ HANDLE_GRIP = 0.12  # m along the handle's arrow (its scale 0.18: the shaft, pas
 DRAG_PX = 40  # px dragged along the arrow
 
 # Collected in the page: (Date.now() ms, the shown state's stamp in s) at each status change.
-TIMING_JS = """() => {
-  window.__rsds = [];
-  let last = null;
-  new MutationObserver(() => {
-    const el = document.getElementById('rsds-status');
-    const stamp = el && el.dataset.stamp;
-    if (stamp && stamp !== last) { last = stamp; window.__rsds.push([Date.now(), +stamp]); }
-  }).observe(document.body, {subtree: true, childList: true, attributes: true,
-                             characterData: true});
-}"""
+TIMING_JS = (REPO / "apps" / "dashboard" / "page_timing.js").read_text()
 
 
 def _start_dashboard(processes, port: int):
