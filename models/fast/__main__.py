@@ -10,14 +10,15 @@ import numpy as np
 
 from models import RSDS, EuclideanFlow
 from models.fast import compile_field
-from models.manifolds import Sphere, pose_manifold
+from models.manifolds import SPD, Sphere, pose_manifold
 
 t0 = time.perf_counter()
 pose = pose_manifold()
 for model in (RSDS(Sphere(2), [0.0, 0.0, 1.0], {"width": 4}),
               RSDS(pose, [0.5, 0, 0.4, 1, 0, 0, 0], {"width": 4, "solver": "rk4"}),
               RSDS.geodesic(pose, [0.5, 0, 0.4, 1, 0, 0, 0]),
-              EuclideanFlow(Sphere(2), [0.0, 0.0, 1.0], {"width": 4}, projected=True)):
+              EuclideanFlow(Sphere(2), [0.0, 0.0, 1.0], {"width": 4}, projected=True),
+              RSDS(SPD(2), [1.0, 0.0, 0.0, 1.0], {"width": 4})):
     x = model.attractor.numpy()[None, :] + 0.0
     field = compile_field(model)
     field.velocity(np.ascontiguousarray(x))

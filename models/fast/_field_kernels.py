@@ -26,18 +26,20 @@ from numba import njit
 
 from ._layout_kernels import carve, unpack
 from ._manifold_kernels import (
+    SPD,
     SPHERE,
     chart_velocity_jvp_inplace,
     dist,
     expmap_jvp,
+    output_tangent_jvp_inplace,
     proju_inplace,
-    proju_jvp_inplace,
     safe_norm,
     tangent_basis,
     unit_log,
 )
 from ._mlp_kernels import mlp_jvp
 from ._simd import borrowed
+from ._spd_kernels import normalise as spd_normalise
 
 
 # --- the discrete psi with its exact differential (flow.integrate) -------------------------------
@@ -49,11 +51,11 @@ def chart_field(lay, net, c, w, t, dc, dw, at_centre, out, dout, ws):
     z, dz, cache, mw = ws
     if at_centre:
         mlp_jvp(net, c, t, dc, out, dout, mw)
-        proju_jvp_inplace(ftype, fstart, fsize, c, out, dc, dout)
+        output_tangent_jvp_inplace(ftype, fstart, fsize, c, out, dc, dout)
         return
     expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache)
     mlp_jvp(net, z, t, dz, out, dout, mw)
-    proju_jvp_inplace(ftype, fstart, fsize, z, out, dz, dout)
+    output_tangent_jvp_inplace(ftype, fstart, fsize, z, out, dz, dout)
     chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, out, dc, dw, dout, cache)
 
 
@@ -237,9 +239,11 @@ def velocity_batch(xs, out, ys, fp, ip, work):
 # --- the serving boundary: states from the wire --------------------------------------------------
 @njit(cache=True, nogil=True)
 def normalise_batch(xs, ftype, fstart, fsize, atol, out):
-    """out <- xs (N, n) with every sphere factor scaled to unit norm.  Returns the first row
-    that is not finite or has a sphere factor further than ``atol`` from unit norm, or -1.
-    (The skill server's check of a request, in one call instead of a dozen numpy ones.)"""
+    """out <- xs (N, n) with every sphere factor scaled to unit norm and every SPD factor
+    symmetrised.  Returns the first row that is not finite, has a sphere factor further than
+    ``atol`` from unit norm or an SPD factor that ``SPD.check_point`` refuses (not symmetric
+    within ``atol``, not positive definite), or -1.  (The skill server's check of a request,
+    in one call instead of a dozen numpy ones.)"""
     nstate, n = xs.shape
     for s in range(nstate):
         for i in range(n):
@@ -248,9 +252,11 @@ def normalise_batch(xs, ftype, fstart, fsize, atol, out):
                 return s
             out[s, i] = v
         for f in range(ftype.shape[0]):
+            a = fstart[f]
+            if ftype[f] == SPD and not spd_normalise(xs, s, a, atol, out):
+                return s
             if ftype[f] != SPHERE:
                 continue
-            a = fstart[f]
             acc = 0.0
             for i in range(a, a + fsize[f]):
                 acc += out[s, i] * out[s, i]

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ._manifold_kernels import CACHE_WIDTH
 from ._mlp_kernels import padded
 
 # ip header: n, d, has_flow, n_charts, steps, rk4, U, hidden, P, F, MF, product,
@@ -107,7 +108,7 @@ def work_size(ip) -> int:
     """Float64 elements of the work buffer of ``carve``."""
     n, d, width, pn, nf = (int(ip[i]) for i in (0, 1, 6, 8, 9))
     lanes = d + 1
-    return lanes * (n + 2 * width + pn) + n + d * n + 4 * nf \
+    return lanes * (n + 2 * width + pn) + n + d * n + CACHE_WIDTH * nf \
         + 5 * n + 5 * d * n + 3 * d * n + n + d * d + d + 2 * n
 
 
@@ -121,7 +122,7 @@ def carve(work, ip):
     zo, o = _take(work, o, d + 1, pn)
     z, o = _take(work, o, 1, n)
     dz, o = _take(work, o, d, n)
-    cache, o = _take(work, o, nf, 4)
+    cache, o = _take(work, o, nf, CACHE_WIDTH)
     ws = (z[0], dz, cache, (za, a, b, zo))
     flat, o = _take(work, o, 5, (1 + d) * n)  # c, w, inc, wt, acc, each with its frame
     b = flat.reshape((5, 1 + d, n))

@@ -2,12 +2,13 @@
 
 Each mirrors a torch function of ``models/manifolds`` (named in its docstring): the same
 formulas, series/closed-form branches and thresholds, so the results agree to float64 rounding.
-A manifold is a *layout*: per factor its type (``EUCLID`` or ``SPHERE``), first ambient
+A manifold is a *layout*: per factor its type (``EUCLID``, ``SPHERE`` or ``SPD``: SPD(2),
+whose kernels are ``_spd_kernels``), first ambient
 coordinate and number of coordinates (``ftype, fstart, fsize``), and for ``tangent_basis``
 the intrinsic dimensions ``fdim``.  A frame is a (k, n) array of k directional derivatives;
 products carry the full frame through every factor, as ``Product._map_jvp`` does.
 
-The verbs of every chart step (the series, ``expmap_jvp``, ``proju_jvp_inplace``,
+The verbs of every chart step (the series, ``expmap_jvp``, ``output_tangent_jvp_inplace``,
 ``chart_velocity_jvp_inplace``) are inlined into their caller by numba (``inline="always"``):
 a call passes each array as some ten machine words and kept the values out of registers, and
 the step is only a few hundred operations.
@@ -20,8 +21,12 @@ import math
 import numpy as np
 from numba import njit
 
+from . import _spd_kernels as spd
+
 EUCLID = 0
 SPHERE = 1
+SPD = 2
+CACHE_WIDTH = spd.SPD_CACHE  # a factor's row of the chart-step cache (a sphere uses 4)
 
 TINY = np.finfo(np.float64).tiny
 SQRT_TINY = math.sqrt(TINY)
@@ -90,6 +95,8 @@ def tangent_basis(ftype, fstart, fsize, fdim, x, out):
         if ftype[f] == EUCLID:
             for i in range(m):
                 out[row + i, a + i] = 1.0
+        elif ftype[f] == SPD:
+            spd.basis_rows(a, row, out)
         else:
             sign, vv = householder(x, a, m)
             for r in range(m - 1):
@@ -106,6 +113,9 @@ def logmap(ftype, fstart, fsize, x, y, out):
         if ftype[f] == EUCLID:
             for i in range(a, a + m):
                 out[i] = y[i] - x[i]
+            continue
+        if ftype[f] == SPD:
+            spd.logmap(a, x, y, out)
             continue
         c, s2 = sphere_cos_sin2(x, y, a, m)
         if c < 0 and s2 < SQRT_TINY:  # cut locus: pi times the first tangent basis row
@@ -169,6 +179,8 @@ def dist(ftype, fstart, fsize, product, x, y):
                 di = y[i] - x[i]
                 n2 += di * di
             d = math.sqrt(n2) if n2 > TINY else 0.0
+        elif ftype[f] == SPD:
+            d = spd.dist(a, x, y)
         else:
             c, s2 = sphere_cos_sin2(x, y, a, m)
             d = math.atan2(math.sqrt(max(s2, TINY)), c)
@@ -181,11 +193,14 @@ def dist(ftype, fstart, fsize, product, x, y):
 
 @njit(cache=True)
 def proju_inplace(ftype, fstart, fsize, x, v):
-    """v <- proju_x(v) (``Sphere.proju``; identity on Euclidean factors)."""
+    """v <- proju_x(v) (``Sphere.proju``, ``SPD.proju``; identity on Euclidean factors)."""
     for f in range(ftype.shape[0]):
         if ftype[f] == EUCLID:
             continue
         a = fstart[f]
+        if ftype[f] == SPD:
+            spd.proju(a, v)
+            continue
         m = fsize[f]
         xv = 0.0
         for i in range(a, a + m):
@@ -197,7 +212,8 @@ def proju_inplace(ftype, fstart, fsize, x, v):
 # --- differentials (manifolds: expmap_jvp / chart_map_jvp, proju_jvp, chart_velocity_jvp) ------
 @njit(cache=True, inline="always")
 def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
-    """z = Exp_c(w) and dz along the frames dc, dw; cache[f] = (s, cos, sinc, q2)."""
+    """z = Exp_c(w) and dz along the frames dc, dw; cache[f] = (s, cos, sinc, q2) on a sphere
+    (``spd.expmap_jvp``'s on SPD)."""
     kd = dc.shape[0]
     for f in range(ftype.shape[0]):
         a = fstart[f]
@@ -208,6 +224,9 @@ def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
             for k in range(kd):
                 for i in range(a, b):
                     dz[k, i] = dc[k, i] + dw[k, i]
+            continue
+        if ftype[f] == SPD:
+            spd.expmap_jvp(a, c, w, dc, dw, z, dz, cache, f)
             continue
         s = 0.0
         for i in range(a, b):
@@ -230,13 +249,17 @@ def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
 
 
 @njit(cache=True, inline="always")
-def proju_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
-    """(v, dv) <- (proju_x(v), its derivative along the frames dx, dv) (``Sphere.proju_jvp``)."""
+def output_tangent_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
+    """(v, dv) <- (T_x(v), its derivative along the frames dx, dv) (``output_tangent_jvp``:
+    proju_x on spheres, the identity on Euclidean factors, G sym(E) G^T on SPD)."""
     kd = dx.shape[0]
     for f in range(ftype.shape[0]):
         if ftype[f] == EUCLID:
             continue
         a = fstart[f]
+        if ftype[f] == SPD:
+            spd.output_tangent_jvp(a, x, v, dx, dv)
+            continue
         b = a + fsize[f]
         xv = 0.0
         for i in range(a, b):
@@ -258,12 +281,16 @@ def proju_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
 @njit(cache=True, inline="always")
 def chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, xi, dc, dw, dxi, cache):
     """(xi, dxi) <- F = D Log_c(Exp_c(w))[xi] and its derivative (``Sphere.chart_velocity_jvp``;
-    the identity on Euclidean factors).  ``cache`` from ``expmap_jvp`` at (c, w)."""
+    the identity on Euclidean factors; ``SPD.chart_velocity_jvp``).  ``cache`` from
+    ``expmap_jvp`` at (c, w)."""
     kd = dc.shape[0]
     for f in range(ftype.shape[0]):
         if ftype[f] == EUCLID:
             continue
         a = fstart[f]
+        if ftype[f] == SPD:
+            spd.chart_velocity_jvp(a, w, xi, dc, dw, dxi, cache, f)
+            continue
         b = a + fsize[f]
         s = cache[f, 0]
         cos = cache[f, 1]

@@ -289,7 +289,7 @@ class SPD(Manifold):
         eigenvalues, so the flow's Riemannian speed is bounded by the network's output (read
         as matrix entries, proju's reading, it grows like 1 / lambda_min(X): training diverged
         into SPD's boundary).  dxi = G (L S + S L^T + sym(dE)) G^T with L = G^-1 dG.  The fast
-        path (models/fast) must compute this same xi when it gains SPD kernels."""
+        path computes this same xi (models/fast/_spd_kernels.py, n = 2)."""
         x, e = torch.broadcast_tensors(x, e)
         g, gi = self._factor(x)
         s = _sym(_mat(e, self.n))

@@ -67,8 +67,8 @@ class HostedSkill:
         attractor = model.attractor.detach().cpu().numpy().astype(np.float64)
         try:
             fast = compile_field(model)  # the same maths without autograd (models/fast)
-        except ValueError as exc:  # a model the fast path does not know (SPD: its kernels are
-            # not written yet): serve it with torch, the same maths at ~100x the compute time
+        except ValueError as exc:  # a model the fast path does not know (another class or
+            # solver, SPD(n) for n != 2): serve it with torch, the same maths at ~100x the time
             log.warning("skill %r v%s: no fast path (%s); serving with the torch path", name,
                         version, exc)
             fast = None

@@ -1,7 +1,8 @@
 """A skill on SPD(2) served by a real skill server process over real Zenoh: the client gets
 symmetric tangent velocities (the model's own), a state that is not positive definite or not
-symmetric gets an error reply naming the row, and the server goes on serving.  SPD has no
-compiled kernels yet (models/fast), so the registry serves it on the torch path."""
+symmetric gets an error reply naming the row, and the server goes on serving.  The registry
+serves SPD(2) with the compiled fast path (models/fast), which agrees with the torch path to
+1e-9 (tests/models/test_fast_spd.py)."""
 
 from __future__ import annotations
 
@@ -35,13 +36,17 @@ def states(n: int, seed: int = 0) -> np.ndarray:
     return SPD(2).random_uniform(n, generator=g, center=GOAL, radius=1.0).numpy()
 
 
-def test_spd_is_served_on_the_torch_path():
+VELOCITY_ATOL = 1e-9  # the fast path against the torch path (tests/models/test_fast.py)
+
+
+def test_spd_is_served_on_the_fast_path():
     hosted = HostedSkill.of("stiffness", spd_model(), 1, "test")
-    assert hosted.fast is None  # no SPD kernels in models/fast: the torch path, same maths
+    assert hosted.fast is not None  # SPD(2) kernels in models/fast
     x = states(5)
     with torch.no_grad():
         want = hosted.model.velocity(torch.from_numpy(x)).numpy()
-    np.testing.assert_array_equal(hosted.velocity(hosted.check_states(x)), want)
+    np.testing.assert_allclose(hosted.velocity(hosted.check_states(x)), want, rtol=0,
+                               atol=VELOCITY_ATOL)
 
 
 @pytest.fixture
@@ -72,13 +77,15 @@ def test_spd_skill_over_zenoh(served):
     np.testing.assert_array_equal(mats, mats.transpose(0, 2, 1))  # symmetric: tangent to SPD
     with torch.no_grad():
         want = spd_model().velocity(torch.from_numpy(x)).numpy()
-    np.testing.assert_allclose(xdot, want, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(xdot, want, rtol=0, atol=VELOCITY_ATOL)
     # toward the goal: the velocity lowers the distance to I (d/dt dist^2 = -2 <Log_x(I), v>_x)
     m = SPD(2)
     xt = torch.from_numpy(x)
     rate = m.metric(xt, m.logmap(xt, GOAL.expand_as(xt)), torch.from_numpy(xdot))
     assert (rate > 0).all()
     assert np.abs(client.velocity("stiffness", GOAL.numpy())).max() < 1e-12
+    # one state takes the server's hot path (the kernel's own check, reused buffers): the same
+    np.testing.assert_array_equal(client.velocity("stiffness", x[:1]), xdot[:1])
 
     bad = x[:4].copy()
     bad[2] = [1.0, 2.0, 2.0, 1.0]  # eigenvalues 3 and -1
@@ -90,4 +97,4 @@ def test_spd_skill_over_zenoh(served):
     # the server goes on serving, the same answers
     np.testing.assert_array_equal(client.velocity("stiffness", x), xdot)
     assert proc.poll() is None
-    assert "no fast path" in proc.log_path.read_text()  # the fall-back is said, with why
+    assert "no fast path" not in proc.log_path.read_text()  # served by the compiled kernel

@@ -110,24 +110,19 @@ def _models():
 
 @pytest.mark.parametrize("name", ["rsds-S3", "euclidean_flow-S3", "projected-S3", "rsds-SPD2"])
 def test_study_rollouts_match_the_torch_rollouts_and_success_rate(name):
-    """The study's rollouts (compiled velocities where supported; SPD falls back to torch)
-    are models.rollout's to rounding, and the success rate is models.success_rate's."""
+    """The study's rollouts (compiled velocities, SPD(2) included) are models.rollout's to
+    rounding, and the success rate is models.success_rate's."""
     from models.evaluate import rollout as torch_rollout
     from models.evaluate import success_rate
     from models.fast import compile_field
     from skills import metrics
 
     model = _models()[name]
-    supported = not name.endswith("SPD2")
-    if supported:
-        compile_field(model)  # raises if the compiled path does not take it
-    if supported:
-        assert metrics.velocity_function(model) != model.velocity
-    else:
-        with pytest.warns(RuntimeWarning, match="torch path"):
-            assert metrics.velocity_function(model) == model.velocity
+    compile_field(model)  # raises if the compiled path does not take it
+    assert metrics.velocity_function(model) != model.velocity
     g = torch.Generator().manual_seed(0)
-    n, steps = (12, 20) if supported else (3, 2)  # SPD's torch path is slow on a loaded CPU
+    # the reference rollout is the torch path, slow on SPD on a loaded CPU
+    n, steps = (3, 2) if name.endswith("SPD2") else (12, 20)
     x0 = model.manifold.random_uniform(n, generator=g, dtype=torch.float64,
                                        center=model.attractor, radius=0.5)
     ours = metrics.rollout(model, x0, 0.05, steps)
