@@ -1,6 +1,6 @@
 """Teach, record and train the shipped pose skills, written to ``skills/shipped/``.
 
-    .venv/bin/python -m apps.make_shipped [--epochs 400] [--tasks grasp draw]
+    .venv/bin/python -m apps.make_shipped [--epochs 400] [--tasks grasp draw] [--out DIR]
 
 For each task of the scripted teacher (skills/teacher.py), ten demonstrations are taught by
 hand guiding in the simulator (apps/teach.py `record_task`) and written as
@@ -32,8 +32,9 @@ RATE_HZ = 10.0
 def make(task: str, args) -> None:
     t0 = time.time()
     recordings = record_task(task, N_DEMOS, seed=args.seed, rate_hz=RATE_HZ)
-    SHIPPED.mkdir(exist_ok=True)
-    demo_file = save_recordings(SHIPPED / f"{task}_demos.npz", recordings, task=task,
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    demo_file = save_recordings(out / f"{task}_demos.npz", recordings, task=task,
                                 rate_hz=RATE_HZ, robot="panda",
                                 extra={"teacher": f"skills.teacher.guide_paths({task!r}, "
                                                   f"{N_DEMOS}, seed={args.seed})"})
@@ -43,6 +44,7 @@ def make(task: str, args) -> None:
     t1 = time.time()
     model = train(demos[:-1], pose_manifold(), epochs=args.epochs, lr=args.lr,
                   lr_decay_epoch=int(args.epochs * 2 / 3), seed=args.seed,
+                  far_weight=args.far_weight,
                   validation=demos[-1:], progress=True)
     rate = success_rate(model, n_starts=200, seed=0, radius=0.3)
     model.metadata.update({
@@ -51,8 +53,8 @@ def make(task: str, args) -> None:
         "demos": f"skills/shipped/{task}_demos.npz: {N_DEMOS} taught by hand guiding, "
                  f"{N_DEMOS - 1} train + 1 held out",
         "preprocess": {**DEFAULTS, "rate_hz": RATE_HZ}})
-    save_model(model, SHIPPED / f"{task}.rsds")
-    print(f"wrote {SHIPPED / f'{task}.rsds'}: success {rate:.3f}, {time.time() - t1:.0f} s")
+    save_model(model, out / f"{task}.rsds")
+    print(f"wrote {out / f'{task}.rsds'}: success {rate:.3f}, {time.time() - t1:.0f} s")
 
 
 def main(argv=None) -> int:
@@ -60,7 +62,11 @@ def main(argv=None) -> int:
     parser.add_argument("--epochs", type=int, default=400)
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--far-weight", type=float, default=1.0,
+                        help="weight of the far-field prior (models/far_field.py)")
     parser.add_argument("--tasks", nargs="+", default=sorted(TASKS), choices=sorted(TASKS))
+    parser.add_argument("--out", default=str(SHIPPED),
+                        help="folder of the demonstrations and models (default: the shipped one)")
     args = parser.parse_args(argv)
     for task in args.tasks:
         make(task, args)

@@ -18,6 +18,7 @@ import torch
 from ._checks import Check, boolean, int_in, number_in, one_of, optional
 from .demos import common_goal, data_hash, subsample, validate_demos
 from .evaluate import torch_threads
+from .far_field import far_field_loss, far_field_points
 from .field import kmeans
 from .manifolds import Manifold
 from .rollout_loss import rollout_loss, rollout_windows
@@ -93,6 +94,14 @@ class TrainSettings:
         0.5, number_in(0, 0.99, open_low=False),
         "fraction of the epochs trained on the velocity MSE alone before the trajectory loss "
         "joins", real=True)
+    far_weight: float = _setting(
+        0.0, number_in(0, 1000.0, open_low=False),
+        "weight of the far-field prior (the field heads for the goal away from the "
+        "demonstrations) beside the velocity MSE (0: off)", real=True)
+    far_radius: float | None = _setting(
+        None, optional(number_in(0, 100.0)),
+        "how far from the demonstrations the far-field prior's points lie "
+        "(None: 25% of the data extent)", real=True)
 
     def __post_init__(self):
         if isinstance(self.dtype, torch.dtype):  # torch.float64 is accepted for "float64"
@@ -174,7 +183,13 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
     if s.rollout_weight > 0:
         windows = rollout_windows(manifold, [(x.to(dtype), v.to(dtype)) for x, v in demos],
                                   s.rollout_horizon, _stride(s.rollout_horizon))
-    history, stopped, parts = _fit(model, xs, vs, windows, s, progress, callback)
+    far = None
+    if s.far_weight > 0:
+        radius = s.far_radius if s.far_radius is not None else 0.25 * extent
+        far = far_field_points(manifold, xs, model.attractor.detach(), n=_FAR_POINTS,
+                               radius=radius, goal_radius=model.hyper["goal_radius"],
+                               generator=g)
+    history, stopped, parts = _fit(model, xs, vs, (windows, far), s, progress, callback)
     model.eval()
     meta: dict[str, Any] = {
         "method": s.method,
@@ -196,6 +211,8 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         "rollout_weight": s.rollout_weight,
         "rollout_horizon": s.rollout_horizon,
         "rollout_start": s.rollout_start,
+        "far_weight": s.far_weight,
+        "far_radius": s.far_radius,
         **parts,
         "train_time_s": round(time.time() - t_start, 3),
         "created_unix": round(time.time(), 3),
@@ -247,20 +264,29 @@ def _stride(horizon: int) -> int:
     return horizon
 
 
-def _objective(model, xs, vs, windows, weight: float) -> tuple[torch.Tensor, dict]:
-    """The training loss: velocity MSE (+ weight * trajectory loss), and its parts."""
+_FAR_POINTS = 256  # points of the far-field prior: its cost is about a quarter of an epoch's
+
+
+def _objective(model, xs, vs, extra, weight: float, s: TrainSettings):
+    """The training loss: velocity MSE (+ weight * trajectory loss, + far_weight * far-field
+    prior), and its parts."""
+    windows, far = extra
     velocity = ((model.velocity(xs) - vs) ** 2).mean()
-    if windows is None or weight == 0:
-        return velocity, {"velocity_loss_final": velocity.item()}
-    trajectory = rollout_loss(model, windows, ROLLOUT_SUBSTEPS)
-    return velocity + weight * trajectory, {"velocity_loss_final": velocity.item(),
-                                            "rollout_loss_final": trajectory.item()}
+    loss, parts = velocity, {"velocity_loss_final": velocity.item()}
+    if windows is not None and weight > 0:
+        trajectory = rollout_loss(model, windows, ROLLOUT_SUBSTEPS)
+        loss, parts["rollout_loss_final"] = loss + weight * trajectory, trajectory.item()
+    if far is not None:
+        prior = far_field_loss(model, far, model.hyper["speed"])
+        loss, parts["far_loss_final"] = loss + s.far_weight * prior, prior.item()
+    return loss, parts
 
 
-def _fit(model, xs, vs, windows, s: TrainSettings, progress: bool, callback):
+def _fit(model, xs, vs, extra, s: TrainSettings, progress: bool, callback):
     """Full-batch Adam on the velocity MSE, joined after ``rollout_start`` of the epochs by
-    the trajectory loss (``windows``, None: never): (loss history, stopped early by the
-    callback, the last epoch's loss parts)."""
+    the trajectory loss and from the start by the far-field prior (``extra``: their windows
+    and points, None: off): (loss history, stopped early by the callback, the last epoch's
+    loss parts)."""
     first_rollout = int(s.rollout_start * s.epochs)
     parts: dict = {}
     opt = torch.optim.Adam(model.parameters(), lr=s.lr)
@@ -275,7 +301,7 @@ def _fit(model, xs, vs, windows, s: TrainSettings, progress: bool, callback):
         for epoch in range(s.epochs):
             opt.zero_grad(set_to_none=True)
             weight = s.rollout_weight if epoch >= first_rollout else 0.0
-            loss, parts = _objective(model, xs, vs, windows, weight)
+            loss, parts = _objective(model, xs, vs, extra, weight, s)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"training diverged at epoch {epoch} (loss {loss.item()})")
             loss.backward()

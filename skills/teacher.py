@@ -3,10 +3,12 @@ variability of a person's hand (seeded). The simulator's hand guiding turns each
 into a demonstration (apps/make_shipped.py records them; what is recorded is the robot's
 measured tool pose, never these paths).
 
-- *grasp*: from a start above and beside the object, down onto the grasp pose from above,
-  turning 90 degrees about the tool axis on the way.
+- *grasp*: from a start above and beside the object, with the hand leaning, over the object
+  (straightening on the way) and straight down onto the grasp pose, turning 90 degrees about
+  the tool axis on the way down.
 - *draw*: a V-shaped stroke in the horizontal plane of the table, the tool pointing down and
-  its x axis facing the direction of motion, so the orientation turns at the V's vertex.
+  its x axis facing the direction of motion, so the orientation turns at the V's vertex; the
+  pen leans into the stroke with its speed, upright at both ends.
 
 A guide path is (poses (N, 7), times (N,) s from 0): metres and unit quaternions (x, y, z, w),
 world frame (the Panda's base), sampled at `GUIDE_RATE_HZ`. Variability: the start pose,
@@ -80,19 +82,48 @@ class Task:
         return _PATHS[self.name](self, rng)
 
 
+def _lean(q: np.ndarray, axis: np.ndarray, angle) -> np.ndarray:
+    """r(axis_i, angle_i) ⊗ q_i: q (N, 4) turned about world axes (N, 3) (unit) by angles (N,)."""
+    half = np.asarray(angle, dtype=float)[..., None] / 2
+    rx, ry, rz = (np.sin(half) * axis).T
+    rw = np.cos(half)[:, 0]
+    x, y, z, w = q.T
+    return np.stack([rw * x + rx * w + ry * z - rz * y, rw * y - rx * z + ry * w + rz * x,
+                     rw * z + rx * y - ry * x + rz * w, rw * w - rx * x - ry * y - rz * z], -1)
+
+
+def _smooth(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return s * s * (3 - 2 * s)
+
+
 def _grasp(task: Task, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     p_star, q_star = task.target[:3], task.target[3:]
-    start = p_star + np.array([rng.uniform(-0.15, 0.05), rng.uniform(-0.2, 0.2),
+    # before the object (12-20 cm from above it, toward the robot, within 30 deg of the
+    # line from the object to the robot) and 15-25 cm higher
+    side, reach = math.radians(rng.uniform(150.0, 210.0)), rng.uniform(0.12, 0.2)
+    start = p_star + np.array([reach * math.cos(side), reach * math.sin(side),
                                rng.uniform(0.15, 0.25)])
-    above = p_star + np.array([0.0, 0.0, rng.uniform(0.06, 0.1)])
-    bulge = start + rng.normal(0.0, 0.03, 3) * np.array([1, 1, 0.3])
-    curve = _bezier(np.array([start, bulge, above, p_star]))
-    idx, times = _timed(curve, rng.uniform(0.08, 0.13))
+    # over the object first, then straight down onto it: a pre-grasp pose 8-12 cm above
+    above = p_star + np.array([0.0, 0.0, rng.uniform(0.08, 0.12)])
+    over = np.array([above[0], above[1], start[2]]) + rng.normal(0.0, 0.02, 3) * [1, 1, 0.3]
+    transit = _bezier(np.array([start, over, above]), 300)
+    curve = np.vstack([transit, np.linspace(above, p_star, 101)[1:]])
+    idx, times = _timed(curve, rng.uniform(0.06, 0.1))
     pos = np.array([np.interp(idx, np.arange(len(curve)), curve[:, k]) for k in range(3)]).T
+    # the hand starts leaning (its tool axis 25-40 deg off the vertical, toward the object)
+    # and straightens on the way over (the first 60% of the time); it turns the gripper 90 deg
+    # onto the object from 35% of the time to the end, mostly on the way down: two turns about
+    # different axes, mostly one after the other, so the orientation path is not a geodesic
+    # of S^3 (the built-in skill turns about their composite axis at once). Slow enough for
+    # the guide's spring: peak rates about 1 rad/s.
+    u = times / times[-1]
+    to_object = np.r_[p_star[:2] - start[:2], 0.0]
+    lean_axis = np.cross([0.0, 0.0, 1.0], to_object / np.linalg.norm(to_object))
+    lean = math.radians(rng.uniform(25.0, 40.0)) * (1 - _smooth(u / 0.6))
     turn0 = -math.radians(90) + rng.normal(0.0, math.radians(8))
-    # the turn is done by the time the hand is above the object (a person turns early)
-    s = np.clip(idx / (len(curve) - 1) / 0.8, 0.0, 1.0)
-    quats = _about_tool_z(q_star, turn0 * (1 - s * s * (3 - 2 * s)))
+    turn = turn0 * (1 - _smooth((u - 0.35) / 0.65))
+    quats = _lean(_about_tool_z(q_star, turn), np.broadcast_to(lean_axis, (len(idx), 3)), -lean)
     pos += _tremor(rng, len(pos), 0.001)
     return np.hstack([pos, quats]), times
 
@@ -118,18 +149,23 @@ def _draw(task: Task, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]
     tangent = np.gradient(curve, axis=0)
     yaw = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
     yaw = np.interp(idx, np.arange(len(curve)), yaw)
-    pos += _tremor(rng, len(pos), 0.001)
     # hand down with the tool's x axis along the motion: a turn about the tool axis by -yaw
-    # (the hand-down frame mirrors y), so q = q_down ⊗ Rz(-yaw)
-    quats = _about_tool_z(HAND_DOWN, -yaw)
+    # (the hand-down frame mirrors y), so q = q_down ⊗ Rz(-yaw); and the pen leans into the
+    # stroke as a hand's does (its top ahead, up to 20-30 deg at full speed, upright at rest),
+    # so the orientation path leaves the geodesic between the upright start and end
+    speed = np.gradient(idx)
+    lean = math.radians(rng.uniform(20.0, 30.0)) * speed / speed.max()
+    heading = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], -1)
+    quats = _lean(_about_tool_z(HAND_DOWN, -yaw), np.cross([0.0, 0.0, 1.0], heading), lean)
+    pos += _tremor(rng, len(pos), 0.001)
     return np.hstack([pos, quats]), times
 
 
 _PATHS = {"grasp": _grasp, "draw": _draw}
 TASKS = {
     "grasp": Task("grasp", np.array([0.5, 0.0, 0.25, 1.0, 0.0, 0.0, 0.0]),
-                  "grasp approach: down onto the object from above, turning 90 deg about the "
-                  "tool axis"),
+                  "grasp approach: over the object, then straight down onto it, turning 90 "
+                  "deg about the tool axis"),
     "draw": Task("draw", np.r_[0.55, 0.1, 0.2, _about_tool_z(HAND_DOWN, -math.radians(45))],
                  "drawing: a V-shaped stroke in the table's plane, the tool facing the "
                  "direction of motion"),

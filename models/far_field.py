@@ -1,0 +1,67 @@
+"""The far-field prior: away from the demonstrations, the learned field should head for the
+goal about as the geodesic field does (docs/models.md section 5).
+
+Why: the velocity MSE sees the field only at the demonstrated samples.  Between and beyond
+them psi extrapolates as its weights happen to, and a start a few centimetres off the
+demonstrations can then take a long detour (measured on the shipped draw skill: a start 6 cm
+from the goal travelled 32 cm, because the field led it back to where the V begins).  Every
+such field is still stable (any weights are); this prior only makes it sensible there.
+
+Points: ``n`` samples, each a random demonstration sample moved by a random tangent vector of
+length up to ``radius`` (uniform in the tangent ball, ambient coordinates), fixed for the
+whole training (seeded).  Each point's weight rho = 1 - exp(-d^2 / (2 (radius/3)^2)) grows
+with its distance d to the nearest demonstration sample, so the prior vanishes on the data
+and the velocity MSE alone decides there; points within two goal radii of the goal, where the
+direction to the goal is ill-defined, get weight 0.
+
+The loss is the weighted mean of |v/|v| - Log_x(x*)/|Log_x(x*)||^2 times speed^2 / (ambient
+coordinates): a direction error at the demonstrations' median speed, in the units of the
+velocity MSE, so that a weight of 1 puts the two on one scale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .field import safe_normalize
+from .manifolds import Manifold
+
+__all__ = ["FarField", "far_field_points", "far_field_loss"]
+
+
+@dataclass(frozen=True)
+class FarField:
+    """The prior's points (n, ambient), their weights (n,) and the goal's unit directions
+    from them (n, ambient)."""
+
+    points: torch.Tensor
+    weights: torch.Tensor
+    to_goal: torch.Tensor
+
+
+def far_field_points(manifold: Manifold, xs: torch.Tensor, goal: torch.Tensor, *, n: int,
+                     radius: float, goal_radius: float, generator: torch.Generator) -> FarField:
+    """The fixed points of the prior around the demonstration samples ``xs`` (T, ambient)."""
+    dtype = xs.dtype
+    base = xs[torch.randint(0, xs.shape[0], (n,), generator=generator)]
+    u = manifold.proju(base, torch.randn(base.shape, generator=generator, dtype=dtype))
+    unit = safe_normalize(u)
+    length = radius * torch.rand(n, 1, generator=generator, dtype=dtype) ** (1.0 / manifold.dim)
+    points = manifold.projx(manifold.expmap(base, length * unit))
+    d_data = torch.stack([manifold.dist(p.expand_as(xs), xs).min() for p in points])
+    sigma = radius / 3.0
+    weights = 1.0 - torch.exp(-d_data ** 2 / (2 * sigma ** 2))
+    to_goal = manifold.logmap(points, goal.expand_as(points))
+    d_goal = manifold.dist(points, goal.expand_as(points))
+    weights = torch.where(d_goal > 2 * goal_radius, weights, torch.zeros_like(weights))
+    return FarField(points, weights, safe_normalize(to_goal))
+
+
+def far_field_loss(model, far: FarField, speed: float) -> torch.Tensor:
+    """The prior's loss for the model's current weights (differentiable)."""
+    v = safe_normalize(model.velocity(far.points))
+    err = ((v - far.to_goal) ** 2).sum(-1)
+    return speed ** 2 * (far.weights * err).sum() / (far.weights.sum().clamp_min(1e-12)
+                                                       * far.points.shape[-1])

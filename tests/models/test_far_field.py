@@ -1,0 +1,74 @@
+"""The far-field prior (models/far_field.py) and its training settings."""
+
+import math
+
+import pytest
+import torch
+
+from models import RSDS, TrainSettings, train
+from models.far_field import far_field_loss, far_field_points
+from models.manifolds import Euclidean, Sphere
+
+R2 = Euclidean(2)
+GOAL = torch.zeros(2, dtype=torch.float64)
+
+
+def _spiral_demos(n=3, samples=40):
+    """Half-turn spirals into the origin of R^2: far from geodesic (straight) paths."""
+    t = torch.linspace(0, 1, samples, dtype=torch.float64)[:, None]
+    demos = []
+    for k in range(n):
+        a, r = math.pi * t + 0.4 * k, (1 - t) * (1.0 + 0.1 * k)
+        x = torch.cat([r * torch.cos(a), r * torch.sin(a)], dim=1)
+        v = torch.zeros_like(x)
+        v[:-1] = (x[1:] - x[:-1]) * (samples - 1)
+        demos.append((x, v))
+    return demos
+
+
+def _points(xs, radius=0.5, seed=0):
+    return far_field_points(R2, xs, GOAL, n=256, radius=radius, goal_radius=0.05,
+                            generator=torch.Generator().manual_seed(seed))
+
+
+def test_points_weigh_by_their_distance_from_the_data_and_not_near_the_goal():
+    xs = torch.cat([x for x, _ in _spiral_demos()])
+    far = _points(xs)
+    d_data = torch.cdist(far.points, xs).min(dim=1).values
+    assert far.points.shape == (256, 2) and torch.all(d_data <= 0.5 + 1e-12)
+    near, away = far.weights[d_data < 0.02], far.weights[d_data > 0.3]
+    assert len(near) and len(away) and near.max() < 0.02 < 0.6 < away.min()
+    at_goal = far.points.norm(dim=1) <= 0.1
+    assert at_goal.any() and torch.all(far.weights[at_goal] == 0)
+    assert torch.allclose(far.to_goal.norm(dim=1), torch.ones(256, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("manifold, goal", [
+    (R2, GOAL), (Sphere(2), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))])
+def test_the_geodesic_field_has_no_far_field_loss(manifold, goal):
+    g = torch.Generator().manual_seed(1)
+    xs = manifold.random_uniform(50, generator=g, dtype=torch.float64, center=goal, radius=1.0)
+    far = far_field_points(manifold, xs, goal, n=64, radius=0.3, goal_radius=0.05, generator=g)
+    model = RSDS.geodesic(manifold, goal, speed=0.5, goal_radius=0.05)
+    assert far.weights.sum() > 1.0
+    assert far_field_loss(model, far, 0.5).item() < 1e-20
+
+
+def test_training_with_the_prior_heads_for_the_goal_away_from_the_demonstrations():
+    demos = _spiral_demos()
+    xs = torch.cat([x for x, _ in demos])
+    far = _points(xs, radius=0.5, seed=7)
+    losses = {}
+    for weight in (0.0, 10.0):
+        model = train(demos, R2, epochs=40, lr=1e-2, lr_decay_epoch=0, far_weight=weight,
+                      far_radius=0.5, progress=False)
+        losses[weight] = far_field_loss(model, far, 1.0).item()
+        assert model.metadata["far_weight"] == weight
+        assert ("far_loss_final" in model.metadata) == (weight > 0)
+    assert losses[10.0] < 0.5 * losses[0.0]
+
+
+@pytest.mark.parametrize("field, value", [("far_weight", -1.0), ("far_radius", 0.0)])
+def test_bad_far_field_settings_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        TrainSettings(**{field: value})
