@@ -1,6 +1,6 @@
 """Teach, record and train the shipped pose skills, written to ``skills/shipped/``.
 
-    .venv/bin/python -m apps.make_shipped [--epochs 400] [--tasks grasp draw] [--out DIR]
+    .venv/bin/python -m apps.make_shipped [--epochs 800] [--tasks grasp draw] [--out DIR]
 
 For each task of the scripted teacher (skills/teacher.py), ten demonstrations are taught by
 hand guiding in the simulator (apps/teach.py `record_task`) and written as
@@ -44,7 +44,7 @@ def make(task: str, args) -> None:
     t1 = time.time()
     model = train(demos[:-1], pose_manifold(), epochs=args.epochs, lr=args.lr,
                   lr_decay_epoch=int(args.epochs * 2 / 3), seed=args.seed,
-                  far_weight=args.far_weight,
+                  far_weight=args.far_weight, width=args.width,
                   validation=demos[-1:], progress=True)
     rate = success_rate(model, n_starts=200, seed=0, radius=0.3)
     model.metadata.update({
@@ -59,11 +59,14 @@ def make(task: str, args) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--epochs", type=int, default=400)
+    parser.add_argument("--epochs", type=int, default=800)
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--far-weight", type=float, default=1.0,
-                        help="weight of the far-field prior (models/far_field.py)")
+    parser.add_argument("--width", type=int, default=None,
+                        help="hidden width of the flow's MLP (default: the library's, 16 here)")
+    parser.add_argument("--far-weight", type=float, default=0.0,
+                        help="weight of the far-field prior (models/far_field.py; off: see "
+                             "docs/results.md for what it trades)")
     parser.add_argument("--tasks", nargs="+", default=sorted(TASKS), choices=sorted(TASKS))
     parser.add_argument("--out", default=str(SHIPPED),
                         help="folder of the demonstrations and models (default: the shipped one)")

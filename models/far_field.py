@@ -8,11 +8,13 @@ from the goal travelled 32 cm, because the field led it back to where the V begi
 such field is still stable (any weights are); this prior only makes it sensible there.
 
 Points: ``n`` samples, each a random demonstration sample moved by a random tangent vector of
-length up to ``radius`` (uniform in the tangent ball, ambient coordinates), fixed for the
-whole training (seeded).  Each point's weight rho = 1 - exp(-d^2 / (2 (radius/3)^2)) grows
-with its distance d to the nearest demonstration sample, so the prior vanishes on the data
-and the velocity MSE alone decides there; points within two goal radii of the goal, where the
-direction to the goal is ill-defined, get weight 0.
+length up to 4 ``radius`` (uniform in the tangent ball, ambient coordinates), fixed for the
+whole training (seeded).  A point's weight rho grows from 0 at distance ``radius`` from the
+nearest demonstration sample to 1 at twice that (a smoothstep): inside that tube the
+velocity MSE alone decides, so that the prior does not pull the field off the data's own
+spread (a held-out demonstration of the draw task lies 3-5 cm from the training ones);
+points within two goal radii of the goal, where the direction to the goal is ill-defined,
+get weight 0.
 
 The loss is the weighted mean of |v/|v| - Log_x(x*)/|Log_x(x*)||^2 times speed^2 / (ambient
 coordinates): a direction error at the demonstrations' median speed, in the units of the
@@ -48,11 +50,11 @@ def far_field_points(manifold: Manifold, xs: torch.Tensor, goal: torch.Tensor, *
     base = xs[torch.randint(0, xs.shape[0], (n,), generator=generator)]
     u = manifold.proju(base, torch.randn(base.shape, generator=generator, dtype=dtype))
     unit = safe_normalize(u)
-    length = radius * torch.rand(n, 1, generator=generator, dtype=dtype) ** (1.0 / manifold.dim)
-    points = manifold.projx(manifold.expmap(base, length * unit))
+    reach = 4 * radius * torch.rand(n, 1, generator=generator, dtype=dtype) ** (1 / manifold.dim)
+    points = manifold.projx(manifold.expmap(base, reach * unit))
     d_data = torch.stack([manifold.dist(p.expand_as(xs), xs).min() for p in points])
-    sigma = radius / 3.0
-    weights = 1.0 - torch.exp(-d_data ** 2 / (2 * sigma ** 2))
+    s = ((d_data - radius) / radius).clamp(0.0, 1.0)
+    weights = s * s * (3 - 2 * s)
     to_goal = manifold.logmap(points, goal.expand_as(points))
     d_goal = manifold.dist(points, goal.expand_as(points))
     weights = torch.where(d_goal > 2 * goal_radius, weights, torch.zeros_like(weights))

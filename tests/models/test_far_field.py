@@ -26,7 +26,7 @@ def _spiral_demos(n=3, samples=40):
     return demos
 
 
-def _points(xs, radius=0.5, seed=0):
+def _points(xs, radius=0.1, seed=0):
     return far_field_points(R2, xs, GOAL, n=256, radius=radius, goal_radius=0.05,
                             generator=torch.Generator().manual_seed(seed))
 
@@ -35,9 +35,13 @@ def test_points_weigh_by_their_distance_from_the_data_and_not_near_the_goal():
     xs = torch.cat([x for x, _ in _spiral_demos()])
     far = _points(xs)
     d_data = torch.cdist(far.points, xs).min(dim=1).values
-    assert far.points.shape == (256, 2) and torch.all(d_data <= 0.5 + 1e-12)
-    near, away = far.weights[d_data < 0.02], far.weights[d_data > 0.3]
-    assert len(near) and len(away) and near.max() < 0.02 < 0.6 < away.min()
+    assert far.points.shape == (256, 2) and torch.all(d_data <= 0.4 + 1e-12)
+    inside, between, beyond = d_data <= 0.1, (d_data > 0.11) & (d_data < 0.19), d_data >= 0.2
+    assert inside.any() and between.any() and beyond.any()
+    assert torch.all(far.weights[inside] == 0)  # in the data's tube the velocity MSE decides
+    assert torch.all((far.weights[between] > 0) & (far.weights[between] < 1))
+    goal_far = far.points.norm(dim=1) > 0.1
+    assert torch.all(far.weights[beyond & goal_far] == 1)
     at_goal = far.points.norm(dim=1) <= 0.1
     assert at_goal.any() and torch.all(far.weights[at_goal] == 0)
     assert torch.allclose(far.to_goal.norm(dim=1), torch.ones(256, dtype=torch.float64))
@@ -48,7 +52,7 @@ def test_points_weigh_by_their_distance_from_the_data_and_not_near_the_goal():
 def test_the_geodesic_field_has_no_far_field_loss(manifold, goal):
     g = torch.Generator().manual_seed(1)
     xs = manifold.random_uniform(50, generator=g, dtype=torch.float64, center=goal, radius=1.0)
-    far = far_field_points(manifold, xs, goal, n=64, radius=0.3, goal_radius=0.05, generator=g)
+    far = far_field_points(manifold, xs, goal, n=64, radius=0.05, goal_radius=0.05, generator=g)
     model = RSDS.geodesic(manifold, goal, speed=0.5, goal_radius=0.05)
     assert far.weights.sum() > 1.0
     assert far_field_loss(model, far, 0.5).item() < 1e-20
@@ -57,11 +61,11 @@ def test_the_geodesic_field_has_no_far_field_loss(manifold, goal):
 def test_training_with_the_prior_heads_for_the_goal_away_from_the_demonstrations():
     demos = _spiral_demos()
     xs = torch.cat([x for x, _ in demos])
-    far = _points(xs, radius=0.5, seed=7)
+    far = _points(xs, radius=0.1, seed=7)
     losses = {}
     for weight in (0.0, 10.0):
         model = train(demos, R2, epochs=40, lr=1e-2, lr_decay_epoch=0, far_weight=weight,
-                      far_radius=0.5, progress=False)
+                      far_radius=0.1, progress=False)
         losses[weight] = far_field_loss(model, far, 1.0).item()
         assert model.metadata["far_weight"] == weight
         assert ("far_loss_final" in model.metadata) == (weight > 0)
