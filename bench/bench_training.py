@@ -10,7 +10,11 @@ Each non-paper configuration is compared with the paper's: ``dtwd_ratio`` = its 
 paper configuration's DTWD on the same shape and method (target: 100% success and a ratio
 within 1.10).  Prints one JSON document on stdout; progress goes to stderr.
 
-Configurations (epochs, learning rate, x0.1 decay epoch, subsample of the 1000 samples):
+Configurations (epochs, learning rate, x0.1 decay epoch, subsample of the 1000 samples; and
+optionally ``schedule`` step | cosine with ``lr_decay`` its factor (cosine: lr down to
+lr * lr_decay over the epochs), ``dtype`` 64 | 32: 32 trains in float32, then the model is
+cast to float64, re-checked (invertibility) and evaluated in float64, as it would be served;
+``n_charts`` and ``steps_per_chart`` of the flow, 4 and 8 by default):
     paper  2000 epochs, lr 1e-3, decay at 1000, every 10th sample (100 per demonstration)
     fast   200 epochs, lr 1e-2, decay at 150, every 20th sample (the study's setting)
     fast100  the same with 100 epochs, decay at 75
@@ -30,6 +34,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+_DEFAULTS = {"schedule": "step", "lr_decay": 0.1, "dtype": 64, "n_charts": 4,
+             "steps_per_chart": 8}
 CONFIGS = {
     "paper": {"epochs": 2000, "lr": 1e-3, "lr_decay_epoch": 1000, "subsample": 10},
     # the study's setting (docs/results.md): 10x fewer epochs, 10x the learning rate, half the data
@@ -39,19 +45,23 @@ CONFIGS = {
 
 
 def parse_config(text: str) -> tuple[str, dict]:
-    """'paper', 'fast', or 'name:epochs=300,lr=0.01,lr_decay_epoch=200,subsample=20'."""
+    """'paper', 'fast', or 'name:epochs=300,lr=0.01,lr_decay_epoch=200,subsample=20'
+    (keys not given take the paper's values; also schedule=cosine, lr_decay=0.01, dtype=32)."""
     if text in CONFIGS:
-        return text, dict(CONFIGS[text])
+        return text, {**_DEFAULTS, **CONFIGS[text]}
     name, _, rest = text.partition(":")
     if not rest:
         raise argparse.ArgumentTypeError(
             f"unknown configuration {text!r}; valid: {sorted(CONFIGS)} or NAME:key=value,...")
-    cfg = dict(CONFIGS["paper"])
+    cfg = {**_DEFAULTS, **CONFIGS["paper"]}
     for item in rest.split(","):
         key, _, value = item.partition("=")
         if key not in cfg:
             raise argparse.ArgumentTypeError(f"unknown key {key!r}; valid: {sorted(cfg)}")
-        cfg[key] = float(value) if key == "lr" else int(value)
+        cfg[key] = float(value) if key in ("lr", "lr_decay") else value \
+            if key == "schedule" else int(value)
+    if cfg["schedule"] not in ("step", "cosine") or cfg["dtype"] not in (32, 64):
+        raise argparse.ArgumentTypeError(f"schedule: step or cosine, dtype: 32 or 64 ({text})")
     return name, cfg
 
 
@@ -64,7 +74,10 @@ def _settings(cfg: dict, method: str, epochs: int):
     from skills.evaluate import trained_kind
 
     return TrainSettings(method=trained_kind(method), epochs=epochs, lr=cfg["lr"],
-                         lr_decay_epoch=cfg["lr_decay_epoch"], seed=0, samples_per_demo=None,
+                         lr_decay_epoch=cfg["lr_decay_epoch"], lr_decay=cfg["lr_decay"],
+                         lr_schedule=cfg["schedule"], dtype=f"float{cfg['dtype']}",
+                         n_charts=cfg["n_charts"], steps_per_chart=cfg["steps_per_chart"],
+                         seed=0, samples_per_demo=None,
                          num_threads=torch.get_num_threads())
 
 
@@ -85,11 +98,18 @@ def time_epochs(shape: str, method: str, cfg: dict, epochs: int) -> dict:
 
 
 def run_one(shape: str, method: str, cfg: dict, n_starts: int) -> dict:
+    import torch
+
     from skills.evaluate import as_projected, evaluate_model, train_model
     from skills.lasa import load_shape
 
     skill = load_shape(shape, subsample=cfg["subsample"])
     model, train_s = train_model(skill, _settings(cfg, method, cfg["epochs"]), progress=True)
+    extra = {}
+    if cfg["dtype"] != 64:  # served in float64: cast, then check and measure it there
+        model = _as_float64(model)
+        extra["max_step_lipschitz_f64"] = round(float(model.max_step_lipschitz(
+            torch.cat([x for x, _ in skill.train_demos])).max()), 4)
     if model.kind != method:
         model = as_projected(model)
     start = time.perf_counter()
@@ -99,7 +119,18 @@ def run_one(shape: str, method: str, cfg: dict, n_starts: int) -> dict:
             "s_per_epoch": round(train_s / cfg["epochs"], 4),
             "n_train_samples": model.metadata.get("n_train_samples"),
             "final_loss": model.metadata["loss_history"][-1],
-            **{k: row[k] for k in ("success_rate", "dtwd", "dtwd_train", "velocity_mse")}}
+            **{k: row[k] for k in ("success_rate", "dtwd", "dtwd_train", "velocity_mse")},
+            **extra}
+
+
+def _as_float64(model):
+    """A float32-trained model in float64, its attractor re-projected onto the manifold."""
+    import torch
+
+    model = model.double()
+    with torch.no_grad():
+        model.attractor.copy_(model.manifold.projx(model.attractor))
+    return model.eval()
 
 
 def main(argv: list[str] | None = None) -> int:

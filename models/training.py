@@ -56,6 +56,9 @@ class TrainSettings:
                                    "epochs between learning-rate steps (0: none)")
     lr_decay: float = _setting(0.1, number_in(0, 1.0), "factor of a learning-rate step",
                                real=True)
+    lr_schedule: str = _setting("step", one_of(("step", "cosine")),
+                                "step: x lr_decay every lr_decay_epoch; cosine: from lr down to "
+                                "lr * lr_decay over the epochs (lr_decay_epoch unused)")
     seed: int = _setting(0, int_in(0, 2**31 - 1),
                          "random seed of the initial weights, k-means and the checks")
     samples_per_demo: int | None = _setting(
@@ -100,8 +103,8 @@ class TrainSettings:
         "demonstrations) beside the velocity MSE (0: off)", real=True)
     far_radius: float | None = _setting(
         None, optional(number_in(0, 100.0)),
-        "how far from the demonstrations the far-field prior's points lie "
-        "(None: 25% of the data extent)", real=True)
+        "distance from the demonstrations beyond which the far-field prior acts, fully at "
+        "twice it (None: 5% of the data extent)", real=True)
 
     def __post_init__(self):
         if isinstance(self.dtype, torch.dtype):  # torch.float64 is accepted for "float64"
@@ -185,7 +188,7 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
                                   s.rollout_horizon, _stride(s.rollout_horizon))
     far = None
     if s.far_weight > 0:
-        radius = s.far_radius if s.far_radius is not None else 0.25 * extent
+        radius = s.far_radius if s.far_radius is not None else 0.05 * extent
         far = far_field_points(manifold, xs, model.attractor.detach(), n=_FAR_POINTS,
                                radius=radius, goal_radius=model.hyper["goal_radius"],
                                generator=g)
@@ -201,6 +204,7 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         "stopped_early": stopped,
         "lr": s.lr,
         "lr_decay_epoch": s.lr_decay_epoch,
+        "lr_schedule": s.lr_schedule,
         "seed": s.seed,
         "dtype": s.dtype,
         "n_demos": len(demos),
@@ -290,8 +294,7 @@ def _fit(model, xs, vs, extra, s: TrainSettings, progress: bool, callback):
     first_rollout = int(s.rollout_start * s.epochs)
     parts: dict = {}
     opt = torch.optim.Adam(model.parameters(), lr=s.lr)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(s.lr_decay_epoch, 1),
-                                            gamma=s.lr_decay)
+    sched = _scheduler(opt, s)
     history: list[float] = []
     bar = None
     if progress:
@@ -306,7 +309,7 @@ def _fit(model, xs, vs, extra, s: TrainSettings, progress: bool, callback):
                 raise RuntimeError(f"training diverged at epoch {epoch} (loss {loss.item()})")
             loss.backward()
             opt.step()
-            if s.lr_decay_epoch:
+            if sched is not None:
                 sched.step()
             value = loss.item()
             history.append(value)
@@ -320,6 +323,14 @@ def _fit(model, xs, vs, extra, s: TrainSettings, progress: bool, callback):
         if bar is not None:
             bar.close()
     return history, False, parts
+
+
+def _scheduler(opt, s: TrainSettings):
+    if s.lr_schedule == "cosine":
+        return torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(s.epochs - 1, 1),
+                                                          eta_min=s.lr * s.lr_decay)
+    return torch.optim.lr_scheduler.StepLR(opt, step_size=s.lr_decay_epoch, gamma=s.lr_decay) \
+        if s.lr_decay_epoch else None
 
 
 def _check_invertible(model, xs, extent: float, g: torch.Generator) -> float:

@@ -72,6 +72,20 @@ def test_seeds_are_reproducible_and_dtypes(demos):
     assert m32.velocity(demos[0][0][:5]).dtype == torch.float64  # the caller's dtype
 
 
+def test_cosine_lr_schedule(demos):
+    """cosine with lr_decay 1 is the constant rate; with 0.01 it anneals (another history)."""
+    constant = train(demos, S2, lr_decay_epoch=0, **FAST).metadata
+    flat = train(demos, S2, lr_schedule="cosine", lr_decay=1.0, **FAST).metadata
+    annealed = train(demos, S2, lr_schedule="cosine", lr_decay=0.01, **FAST).metadata
+    assert flat["loss_history"] == constant["loss_history"]
+    # the first step is at the full rate in both (history[1] is the loss after it), then not
+    assert annealed["loss_history"][:2] == constant["loss_history"][:2]
+    assert annealed["loss_history"][2] != constant["loss_history"][2]
+    assert annealed["lr_schedule"] == "cosine" and constant["lr_schedule"] == "step"
+    with pytest.raises(ValueError, match="lr_schedule"):
+        train(demos, S2, lr_schedule="linear", **FAST)
+
+
 def test_trains_on_r3xs3():
     """Synthetic pose demos: a straight line in R^3 and a rotation about z, to one goal."""
     demos = line_and_turn_demos(3, 50, 0.5)

@@ -1,0 +1,149 @@
+"""Cost of one training epoch (full-batch Adam step) on a LASA shape, variants side by side.
+
+    .venv/bin/python bench/bench_epoch.py [--shape PShape] [--rounds 5] [--epochs 12]
+                                          [--variants f64 f32 threads2 ...]
+
+Each variant is a set of ``TrainSettings`` overrides (below). The variants run in turn,
+``--rounds`` times, each time a short ``models.train`` of ``--epochs`` epochs, so that a load
+change on this shared machine hits every variant alike; a round's figure is the median
+interval between epochs (the callback's clock: forward, backward and the Adam step, without
+the k-means and checks before and after). Reported per variant: the median over the rounds,
+and its ratio to the first variant's. JSON on stdout; the load average beside it.
+
+Variants:
+    f64        the defaults: float64, one torch thread, 100 samples per demonstration
+    f32        float32 weights and data (``dtype="float32"``)
+    threads2   two torch threads
+    s51        51 samples per demonstration (every 20th of the 1000)
+    steps4     4 steps per chart instead of 8 (16 chart steps: a different, coarser psi)
+    f32s51     float32 at 51 samples
+    f32steps4  float32 and 4 steps per chart (bench_training.py's q600)
+    f32steps4s51  the same at 51 samples
+    compiled, f32steps4compiled   f64 and f32steps4 with each chart step compiled by
+               ``torch.compile`` (``compiled_chart_steps``: not in the library yet; needs a C++
+               compiler). Its compile time is in ``to_first_epoch_s`` of the first round
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+VARIANTS = {
+    "f64": ({}, 10),
+    "f32": ({"dtype": "float32"}, 10),
+    "threads2": ({"num_threads": 2}, 10),
+    "s51": ({}, 20),
+    "steps4": ({"steps_per_chart": 4}, 10),
+    "f32s51": ({"dtype": "float32"}, 20),
+    "f32steps4": ({"dtype": "float32", "steps_per_chart": 4}, 10),
+    "f32steps4s51": ({"dtype": "float32", "steps_per_chart": 4}, 20),
+    "compiled": ({}, 10),
+    "f32steps4compiled": ({"dtype": "float32", "steps_per_chart": 4}, 10),
+}
+
+
+@contextlib.contextmanager
+def compiled_chart_steps():
+    """Train with every Euler chart step (with its frames, gradients on) run by one
+    ``torch.compile``d graph, t passed as a tensor so that the 32 steps share it. The series
+    of the sphere formulas pick their branch by ``int(small.sum())``, a graph break: here they
+    compute both branches and keep one with ``torch.where`` (the same values)."""
+    import torch
+
+    from models import flow
+    from models.manifolds import _series, sphere
+
+    def select(s, thr, series_fn, closed_fn):
+        small = s < thr
+        s_big = torch.where(small, torch.full_like(s, thr), s)
+        return tuple(torch.where(small, a, b)
+                     for a, b in zip(series_fn(s), closed_fn(s_big), strict=True))
+
+    def dq2_ds(s, sinc, q2):
+        small = s < _series._threshold(s)
+        s_big = torch.where(small, torch.full_like(s, _series._threshold(s)), s)
+        ser = _series._poly(s, (1 / 30, -2 / 840, 3 / 45360, -4 / 3991680, 5 / 518918400))
+        return torch.where(small, ser, -(sinc + 3.0 * q2) / (2.0 * s_big))
+
+    eager = flow.SOLVERS["euler"]
+    graph = torch.compile(eager, dynamic=False)
+
+    def step(m, eta, c, w, t, h, dc, dw, at_centre=False):
+        if dc is None or not torch.is_grad_enabled():
+            return eager(m, eta, c, w, t, h, dc, dw, at_centre)
+        return graph(m, eta, c, w, torch.tensor(t, dtype=c.dtype), h, dc, dw, at_centre)
+
+    saved = (_series._select, sphere.dq2_ds)
+    _series._select, sphere.dq2_ds, flow.SOLVERS["euler"] = select, dq2_ds, step
+    try:
+        yield
+    finally:
+        (_series._select, sphere.dq2_ds), flow.SOLVERS["euler"] = saved, eager
+
+
+def epoch_time(shape: str, overrides: dict, subsample: int, epochs: int,
+               compiled: bool = False) -> tuple[float, float, float]:
+    """(median wall time between consecutive epochs, time to the end of the first epoch
+    (with any compiling), the final loss) of one short training."""
+    import models
+    from skills.lasa import load_shape
+
+    skill = load_shape(shape, subsample=subsample)
+    stamps: list[float] = []
+    settings = models.TrainSettings(epochs=epochs, samples_per_demo=None, seed=0,
+                                    **{"num_threads": 1, **overrides})
+    start = time.perf_counter()
+    with compiled_chart_steps() if compiled else contextlib.nullcontext():
+        model = models.train(skill.train_demos, skill.manifold, settings, progress=False,
+                             callback=lambda e, loss: stamps.append(time.perf_counter()))
+    per_epoch = statistics.median(b - a for a, b in zip(stamps[:-1], stamps[1:], strict=True))
+    return per_epoch, stamps[0] - start, model.metadata["final_loss"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--shape", default="PShape")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--epochs", type=int, default=12)
+    args = parser.parse_args(argv)
+    import torch
+
+    load0 = os.getloadavg()
+    times: dict[str, list[float]] = {v: [] for v in args.variants}
+    first: dict[str, list[float]] = {v: [] for v in args.variants}
+    final: dict[str, float] = {}
+    for _ in range(args.rounds):
+        for name in args.variants:
+            overrides, subsample = VARIANTS[name]
+            t, t0, final[name] = epoch_time(args.shape, overrides, subsample, args.epochs,
+                                            compiled=name.endswith("compiled"))
+            times[name].append(t)
+            first[name].append(round(t0, 2))
+    base = statistics.median(times[args.variants[0]])
+    rows = [{"variant": name, "s_per_epoch": round(statistics.median(t), 5),
+             "ratio": round(statistics.median(t) / base, 3),
+             "rounds_s": [round(x, 5) for x in t], "to_first_epoch_s": first[name],
+             "final_loss": final[name]} for name, t in times.items()]
+    print(json.dumps({"benchmark": "training-epoch", "shape": args.shape,
+                      "rounds": args.rounds, "epochs": args.epochs,
+                      "torch": torch.__version__, "python": platform.python_version(),
+                      "cpu_count": os.cpu_count(),
+                      "load_avg_before": [round(x, 2) for x in load0],
+                      "load_avg_after": [round(x, 2) for x in os.getloadavg()],
+                      "results": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
