@@ -21,8 +21,9 @@ from skills.rlasa import available_shapes, load_rlasa
 
 REPO = Path(__file__).resolve().parents[2]
 # 11 samples per demonstration, 2 epochs, 20 starts: seconds of work per method.  RSDS on
-# SPD is left to tests/models/test_spd.py and the served skill's test: on the torch path a
-# velocity call costs ~80 ms whatever the batch, ~1 minute for the ~650-step success rollouts.
+# SPD is left to tests/models/test_spd.py, tests/models/test_fast_spd.py and the served
+# skill's test: its rollouts are compiled now, but training stays on the torch path, where a
+# velocity call costs ~80 ms whatever the batch (a study's training would take minutes).
 TINY = ["--shapes", "GShape", "--seeds", "1", "--epochs", "2", "--subsample", "100",
         "--n-starts", "20"]
 METHODS = {"uq": list(STUDY_METHODS), "spd": [m for m in STUDY_METHODS if m != "rsds"]}
