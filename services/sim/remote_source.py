@@ -38,8 +38,14 @@ class RemoteVelocitySource:
         # Consolidation off: each reply is delivered as it comes, so with replica skill servers
         # the first answer is used at once (Zenoh's default, "latest", holds every reply until
         # all replicas have answered, and a killed one until its link closes).
+        # Congestion control DROP: a query is worthless a few ms later, and queries are
+        # non-droppable by default: a router whose queue toward a cut link has filled can then
+        # block in routing them (up to its wait_before_close, 5 s), the copy for a replica on a
+        # working link too (docs/reliability.md "Replicas"); dropped, the copy for the cut
+        # link costs nothing.
         self._pending.append((self._session.get(self._key, payload=payload, timeout=self._timeout,
-                                                consolidation=zenoh.ConsolidationMode.NONE),
+                                                consolidation=zenoh.ConsolidationMode.NONE,
+                                                congestion_control=zenoh.CongestionControl.DROP),
                               time.perf_counter()))
         # a query that old is superseded anyway (no pipeline is deeper); Zenoh ends it at its
         # timeout
