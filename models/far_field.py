@@ -52,7 +52,7 @@ def far_field_points(manifold: Manifold, xs: torch.Tensor, goal: torch.Tensor, *
     unit = safe_normalize(u)
     reach = 4 * radius * torch.rand(n, 1, generator=generator, dtype=dtype) ** (1 / manifold.dim)
     points = manifold.projx(manifold.expmap(base, reach * unit))
-    d_data = torch.stack([manifold.dist(p.expand_as(xs), xs).min() for p in points])
+    d_data = manifold.dist(points.unsqueeze(1), xs.unsqueeze(0)).min(dim=1).values
     s = ((d_data - radius) / radius).clamp(0.0, 1.0)
     weights = s * s * (3 - 2 * s)
     to_goal = manifold.logmap(points, goal.expand_as(points))

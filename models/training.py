@@ -192,7 +192,7 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         far = far_field_points(manifold, xs, model.attractor.detach(), n=_FAR_POINTS,
                                radius=radius, goal_radius=model.hyper["goal_radius"],
                                generator=g)
-    history, stopped, parts = _fit(model, xs, vs, (windows, far), s, progress, callback)
+    history, stopped, parts = _fit(model, xs, vs, windows, far, s, progress, callback)
     model.eval()
     meta: dict[str, Any] = {
         "method": s.method,
@@ -268,29 +268,30 @@ def _stride(horizon: int) -> int:
     return horizon
 
 
-_FAR_POINTS = 256  # points of the far-field prior: its cost is about a quarter of an epoch's
+# points of the far-field prior; their velocity pass costs as much as the data's (an epoch's cost
+# is its count of sequential small ops, not its batch): it doubles an epoch (docs/models.md §5)
+_FAR_POINTS = 256
 
 
-def _objective(model, xs, vs, extra, weight: float, s: TrainSettings):
-    """The training loss: velocity MSE (+ weight * trajectory loss, + far_weight * far-field
-    prior), and its parts."""
-    windows, far = extra
+def _objective(model, xs, vs, windows, far, rollout_weight: float, far_weight: float):
+    """The training loss: velocity MSE (+ rollout_weight * trajectory loss, + far_weight *
+    far-field prior), and its parts."""
     velocity = ((model.velocity(xs) - vs) ** 2).mean()
     loss, parts = velocity, {"velocity_loss_final": velocity.item()}
-    if windows is not None and weight > 0:
+    if windows is not None and rollout_weight > 0:
         trajectory = rollout_loss(model, windows, ROLLOUT_SUBSTEPS)
-        loss, parts["rollout_loss_final"] = loss + weight * trajectory, trajectory.item()
+        loss, parts["rollout_loss_final"] = loss + rollout_weight * trajectory, trajectory.item()
     if far is not None:
         prior = far_field_loss(model, far, model.hyper["speed"])
-        loss, parts["far_loss_final"] = loss + s.far_weight * prior, prior.item()
+        loss, parts["far_loss_final"] = loss + far_weight * prior, prior.item()
     return loss, parts
 
 
-def _fit(model, xs, vs, extra, s: TrainSettings, progress: bool, callback):
+def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback):
     """Full-batch Adam on the velocity MSE, joined after ``rollout_start`` of the epochs by
-    the trajectory loss and from the start by the far-field prior (``extra``: their windows
-    and points, None: off): (loss history, stopped early by the callback, the last epoch's
-    loss parts)."""
+    the trajectory loss (``windows``) and from the start by the far-field prior (``far``;
+    either None: off): (loss history, stopped early by the callback, the last epoch's loss
+    parts)."""
     first_rollout = int(s.rollout_start * s.epochs)
     parts: dict = {}
     opt = torch.optim.Adam(model.parameters(), lr=s.lr)
@@ -304,7 +305,7 @@ def _fit(model, xs, vs, extra, s: TrainSettings, progress: bool, callback):
         for epoch in range(s.epochs):
             opt.zero_grad(set_to_none=True)
             weight = s.rollout_weight if epoch >= first_rollout else 0.0
-            loss, parts = _objective(model, xs, vs, extra, weight, s)
+            loss, parts = _objective(model, xs, vs, windows, far, weight, s.far_weight)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"training diverged at epoch {epoch} (loss {loss.item()})")
             loss.backward()

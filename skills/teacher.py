@@ -29,12 +29,24 @@ GUIDE_RATE_HZ = 100.0
 HAND_DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # (x, y, z, w): the tool's z axis pointing down
 
 
+def _multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamilton product a ⊗ b of quaternions (x, y, z, w), broadcast over leading axes."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz],
+                    axis=-1)
+
+
+def _turn(axis, angle) -> np.ndarray:
+    """The unit quaternions of turns by `angle` (N,) about unit `axis` ((3,) or (N, 3))."""
+    half = np.asarray(angle, dtype=float)[..., None] / 2
+    return np.concatenate([np.sin(half) * axis, np.cos(half)], axis=-1)
+
+
 def _about_tool_z(q: np.ndarray, angle) -> np.ndarray:
     """q ⊗ (0, 0, sin(a/2), cos(a/2)) for each angle: turns about the tool's own z axis."""
-    a = np.asarray(angle, dtype=float)[..., None] / 2
-    s, c = np.sin(a), np.cos(a)
-    x, y, z, w = q
-    return np.concatenate([c * x + s * y, c * y - s * x, c * z + s * w, c * w - s * z], axis=-1)
+    return _multiply(q, _turn(np.array([0.0, 0.0, 1.0]), angle))
 
 
 def _min_jerk(n: int) -> np.ndarray:
@@ -84,12 +96,7 @@ class Task:
 
 def _lean(q: np.ndarray, axis: np.ndarray, angle) -> np.ndarray:
     """r(axis_i, angle_i) ⊗ q_i: q (N, 4) turned about world axes (N, 3) (unit) by angles (N,)."""
-    half = np.asarray(angle, dtype=float)[..., None] / 2
-    rx, ry, rz = (np.sin(half) * axis).T
-    rw = np.cos(half)[:, 0]
-    x, y, z, w = q.T
-    return np.stack([rw * x + rx * w + ry * z - rz * y, rw * y - rx * z + ry * w + rz * x,
-                     rw * z + rx * y - ry * x + rz * w, rw * w - rx * x - ry * y - rz * z], -1)
+    return _multiply(_turn(axis, angle), q)
 
 
 def _smooth(s: np.ndarray) -> np.ndarray:
@@ -123,7 +130,7 @@ def _grasp(task: Task, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray
     lean = math.radians(rng.uniform(25.0, 40.0)) * (1 - _smooth(u / 0.6))
     turn0 = -math.radians(90) + rng.normal(0.0, math.radians(8))
     turn = turn0 * (1 - _smooth((u - 0.35) / 0.65))
-    quats = _lean(_about_tool_z(q_star, turn), np.broadcast_to(lean_axis, (len(idx), 3)), -lean)
+    quats = _lean(_about_tool_z(q_star, turn), lean_axis, -lean)
     pos += _tremor(rng, len(pos), 0.001)
     return np.hstack([pos, quats]), times
 

@@ -19,8 +19,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 from numba import njit
 
+from ..manifolds import _series, sphere
 from . import _spd_kernels as spd
 
 EUCLID = 0
@@ -30,8 +32,9 @@ CACHE_WIDTH = spd.SPD_CACHE  # a factor's row of the chart-step cache (a sphere 
 
 TINY = np.finfo(np.float64).tiny
 SQRT_TINY = math.sqrt(TINY)
-SERIES_BELOW = 1e-2  # _series._SERIES_BELOW[float64]
-LOG_SERIES_BELOW = 1e-4  # sphere._LOG_SERIES_BELOW[float64]
+# the torch path's float64 thresholds, read from it so that the two cannot drift apart
+SERIES_BELOW = _series._SERIES_BELOW[torch.float64]
+LOG_SERIES_BELOW = sphere._LOG_SERIES_BELOW[torch.float64]
 
 
 # --- scalar series (models/manifolds/_series.py) -------------------------------------------------

@@ -22,12 +22,16 @@ from __future__ import annotations
 
 import math
 
+import torch
 from numba import njit
 
+from ..manifolds import _expm, spd
+
 SPD_CACHE = 16  # per SPD factor: G (3), G^-1 (3), A (3), e^m, c0..c3, B's diagonal (2)
-EXPM_SERIES_BELOW = 1e-2  # _expm._SERIES_BELOW[float64]
-ATANH_SERIES_BELOW = 1e-4  # spd._ATANH_SERIES_BELOW[float64]
-PD_FLOOR = 1e-12  # spd._PD_FLOOR[float64]
+# the torch path's float64 thresholds, read from it so that the two cannot drift apart
+EXPM_SERIES_BELOW = _expm._SERIES_BELOW[torch.float64]
+ATANH_SERIES_BELOW = spd._ATANH_SERIES_BELOW[torch.float64]
+PD_FLOOR = spd._PD_FLOOR[torch.float64]
 RSQRT2 = math.sqrt(0.5)
 SQRT2 = math.sqrt(2.0)
 NAN = math.nan
