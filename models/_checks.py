@@ -32,10 +32,14 @@ def number_in(lo: float, hi: float, *, open_low: bool = True) -> Check:
 
 
 def optional(check: Check) -> Check:
-    """``check``, or None (which stands for a default computed later)."""
+    """``check``, or None (which stands for a default computed later); idempotent."""
+    if getattr(check, "takes_none", False):
+        return check
+
     def opt(v):
         reason = None if v is None else check(v)
         return None if reason is None else reason + " or None"
+    opt.takes_none = True
     return opt
 
 

@@ -46,12 +46,25 @@ class EtaMLP(nn.Module):
     value (W / max(1, |W|_2 / L)), so Lip_z(eta) <= L^(hidden_layers + 1): this keeps each
     chart step w -> w + h F(w) invertible (h Lip(F) < 1) for moderate L; the trainer checks
     the step bound on samples (``max_step_lipschitz``).
+
+    With a ``scale`` s (and the ``centre`` c, the attractor), eta(z, t) = s MLP((z - c) / s, t):
+    the network sees the data at unit size whatever their size in radians or metres (a shape
+    0.3 rad across otherwise lies in the nearly linear part of the first tanh layer), and the
+    flow moves points by the data's size, not by one unit.  s cancels in Lip_z(eta), so the
+    step bound above is unchanged.  The map is folded into the first and last layers
+    (``effective_parameters``): every consumer of the weights, the compiled path included,
+    computes the same function.  scale None: MLP(z, t) (models before the scale existed).
     """
 
     def __init__(self, n: int, width: int, hidden_layers: int, layer_lipschitz: float | None,
-                 *, dtype=torch.float64, generator: torch.Generator | None = None):
+                 *, dtype=torch.float64, generator: torch.Generator | None = None,
+                 scale: float | None = None, centre: torch.Tensor | None = None):
         super().__init__()
         self.layer_lipschitz = layer_lipschitz
+        self.scale = scale
+        # Not in the state dict: the model carries the attractor once (``_DiffeoField``).
+        self.register_buffer("centre", torch.zeros(n, dtype=dtype) if centre is None
+                             else centre.to(dtype).reshape(n).clone(), persistent=False)
         sizes = [n + 1] + [width] * hidden_layers + [n]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -63,6 +76,7 @@ class EtaMLP(nn.Module):
             self.biases.append(nn.Parameter(b))
 
     def effective_weights(self) -> list[torch.Tensor]:
+        """The weights after the spectral cap (before the scale is folded in)."""
         if self.layer_lipschitz is None:
             return list(self.weights)
         out = []
@@ -71,9 +85,23 @@ class EtaMLP(nn.Module):
             out.append(w / torch.clamp(sigma / self.layer_lipschitz, min=1.0))
         return out
 
+    def effective_parameters(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """(weights, biases) of the plain tanh MLP that computes eta: the capped weights with
+        the scale folded in, W_0 z / s - W_0 c / s as first layer and s times the last."""
+        ws, bs = self.effective_weights(), list(self.biases)
+        if self.scale is None:
+            return ws, bs
+        n = self.centre.shape[0]
+        w0 = ws[0][:, :n] / self.scale
+        bs[0] = bs[0] - w0 @ self.centre
+        ws[0] = torch.cat([w0, ws[0][:, n:]], dim=1)
+        ws[-1] = ws[-1] * self.scale
+        bs[-1] = bs[-1] * self.scale
+        return ws, bs
+
     def function(self) -> EtaFn:
         """A pure eta_jvp(z, t, dz) -> (eta, d eta) with the current (capped) weights."""
-        ws, bs = self.effective_weights(), list(self.biases)
+        ws, bs = self.effective_parameters()
         return lambda z, t, dz: mlp_jvp(ws, bs, z, t, dz)
 
 

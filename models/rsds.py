@@ -40,7 +40,11 @@ HYPER_SCHEMA: dict[str, tuple[Any, Check]] = {
     "kappa_max": (3.0, number_in(0, 50.0)),
     "speed": (1.0, number_in(0, 1e9)),
     "goal_radius": (0.05, number_in(0, 1e9)),
+    # the size the flow's network sees as one unit (EtaMLP); None: none (older models)
+    "flow_scale": (None, optional(number_in(0, 1e6))),
 }
+REAL_HYPER = {name for name, (default, _) in HYPER_SCHEMA.items()
+              if isinstance(default, float)} | {"flow_scale"}  # an int given becomes a float
 
 
 def validate_hyper(hyper: Any) -> dict:
@@ -57,7 +61,7 @@ def validate_hyper(hyper: Any) -> dict:
         reason = check(value)
         if reason is not None:
             raise ValueError(f"hyper-parameter {name!r} {reason}, got {value!r}")
-        out[name] = float(value) if isinstance(default, float) and value is not None else value
+        out[name] = float(value) if name in REAL_HYPER and value is not None else value
     return out
 
 
@@ -85,7 +89,8 @@ class _DiffeoField(nn.Module):
         hp = self.hyper
         n = manifold.ambient_dim
         self.eta = _flow.EtaMLP(n, hp["width"], hp["hidden_layers"], hp["layer_lipschitz"],
-                                dtype=dtype, generator=gen) if hp["flow"] else None
+                                dtype=dtype, generator=gen, scale=hp["flow_scale"],
+                                centre=self.attractor) if hp["flow"] else None
         self.magnitude = RBFMagnitude(magnitude_manifold, hp["n_centers"], speed=hp["speed"],
                                       kappa_max=hp["kappa_max"], dtype=dtype)
         with torch.no_grad():  # valid (on-manifold) centres before k-means places them

@@ -1,10 +1,9 @@
 """``train``: demonstrations on a manifold -> a trained RSDS (or baseline) model.
 
-Velocity regression (paper section 4.1): minimise the mean squared ambient-coordinate error
-between the model's velocity and the demonstrated one over all (subsampled) samples, full
-batch, Adam (lr 1e-3, x0.1 after 1000 epochs, 2000 epochs by default); optionally joined by a
-trajectory loss (``rollout_loss``, ``rollout_weight`` > 0; off by default).  Every setting,
-with its default, range and help, is a field of ``TrainSettings``.
+Velocity regression (paper section 4.1): the mean squared ambient-coordinate error of the
+velocity over all (subsampled) samples, full batch, Adam (lr 1e-3, x0.1 after 1000 of 2000
+epochs by default); optionally joined by a trajectory loss (``rollout_loss``) or a far-field
+prior (``far_field``), both off by default.  Every setting is a field of ``TrainSettings``.
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ from .far_field import far_field_loss, far_field_points
 from .field import kmeans
 from .manifolds import Manifold
 from .rollout_loss import rollout_loss, rollout_windows
-from .rsds import HYPER_SCHEMA, MODEL_KINDS, build_model
+from .rsds import HYPER_SCHEMA, MODEL_KINDS, REAL_HYPER, build_model
 
 __all__ = ["TrainSettings", "train", "validate_demos", "common_goal", "LIBRARY_VERSION"]
 
@@ -42,7 +41,7 @@ def _hyper(name: str, help: str, *, default: Any = "schema", none_means: str | N
     if none_means is not None:
         check, help = optional(check), f"{help} (None: {none_means})"
     return _setting(schema_default if default == "schema" else default, check, help,
-                    real=isinstance(schema_default, float))
+                    real=name in REAL_HYPER)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,6 +86,8 @@ class TrainSettings:
                                  none_means="the median demonstrated speed")
     goal_radius: float | None = _hyper("goal_radius", "radius of the smooth stop at the goal",
                                        default=None, none_means="5% of the data extent")
+    flow_scale: float | None = _hyper("flow_scale", "size the flow's MLP sees as one unit",
+                                      default=None, none_means="half the data extent")
     rollout_weight: float = _setting(
         0.0, number_in(0, 1000.0, open_low=False),
         "weight of the trajectory loss beside the velocity MSE (0: velocity MSE only)",
@@ -245,6 +246,7 @@ def _initial_model(manifold, goal, extent, xs, vs, s: TrainSettings, g: torch.Ge
     hp["speed"] = s.speed if s.speed is not None else float(moving.median())
     hp["width"] = s.width if s.width is not None else (16 if manifold.dim >= 6 else 32)
     hp["goal_radius"] = s.goal_radius if s.goal_radius is not None else 0.05 * extent
+    hp["flow_scale"] = s.flow_scale if s.flow_scale is not None else 0.5 * extent
     hp["n_centers"] = min(s.n_centers, xs.shape[0])
     model = build_model(s.method, manifold, goal, hp, dtype=xs.dtype, seed=s.seed)
     if hp["n_centers"]:

@@ -77,8 +77,9 @@ def _network(model):
         z = np.zeros
         return (z((1, n + 1)), z(1), z((0, 1, 1)), z((0, 1)), z((n, 1)), z(n))
     with torch.no_grad():
-        ws = [_f64(w) for w in model.eta.effective_weights()]
-        bs = [_f64(b) for b in model.eta.biases]
+        weights, biases = model.eta.effective_parameters()
+        ws = [_f64(w) for w in weights]
+        bs = [_f64(b) for b in biases]
     width = bs[0].shape[0]
     w_hid = np.ascontiguousarray(np.stack(ws[1:-1])) if len(ws) > 2 \
         else np.zeros((0, width, width))

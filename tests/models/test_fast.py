@@ -93,6 +93,11 @@ CASES = [
     ("rsds-R3xS3-w16", lambda: RSDS(POSE, ATTRACTORS["R3xS3"], {"width": 16, "speed": 0.7},
                                     seed=2)),
     ("rsds-R2-w32", lambda: RSDS(R2, ATTRACTORS["R2"], {"width": 32}, seed=3)),
+    # a flow scale (what train sets: the data extent), folded into the first and last layers
+    ("rsds-S2-w32-scaled", lambda: RSDS(S2, ATTRACTORS["S2"], {"width": 32, "flow_scale": 0.3},
+                                        seed=8)),
+    ("rsds-R3xS3-w16-scaled", lambda: RSDS(POSE, ATTRACTORS["R3xS3"],
+                                           {"width": 16, "flow_scale": 0.4}, seed=9)),
     ("euclidean_flow-S2", lambda: EuclideanFlow(S2, ATTRACTORS["S2"], {"width": 32}, seed=4)),
     ("projected_euclidean_flow-S2",
      lambda: EuclideanFlow(S2, ATTRACTORS["S2"], {"width": 32}, projected=True, seed=5)),

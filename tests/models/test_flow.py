@@ -184,3 +184,45 @@ def test_euclidean_flow_pullback_is_jacobian_inverse():
         jac = model.jacobian(x)
         assert torch.allclose(model.pullback(x), torch.linalg.inv(jac), atol=1e-9)
         assert (model.inverse(model.psi(x)) - x).abs().max() < INVERSE_ATOL
+
+
+# --- the flow's scale (EtaMLP(scale=s): eta = s MLP((z - c) / s, t)) ---------------------------
+def test_scaled_eta_is_the_folded_mlp_of_the_plain_one():
+    """The folded first and last layers compute s MLP((z - c) / s, t) with the plain weights,
+    and its frame derivative (what psi's exact differential is built from)."""
+    g = torch.Generator().manual_seed(0)
+    c = torch.tensor([0.3, -0.1, 0.8], dtype=torch.float64)
+    eta = F.EtaMLP(3, 16, 2, 2.0, generator=g, scale=0.25, centre=c)
+    plain_ws, plain_bs = eta.effective_weights(), list(eta.biases)
+    z = torch.randn(5, 3, generator=g, dtype=torch.float64)
+    dz = torch.randn(5, 2, 3, generator=g, dtype=torch.float64)
+    e, de = eta.function()(z, 0.4, dz)
+    want, dwant = F.mlp_jvp(plain_ws, plain_bs, (z - c) / 0.25, 0.4, dz / 0.25)
+    assert torch.allclose(e, 0.25 * want, atol=1e-14)
+    assert torch.allclose(de, 0.25 * dwant, atol=1e-13)
+
+
+def test_flow_scale_makes_psi_equivariant_to_the_size_of_the_data():
+    """On R^n, data c times as large with a flow scale c times as large give psi_c(c x) =
+    c psi(x) (same weights): the network sees the data at the same size whatever their unit,
+    so a shape learns alike at any size."""
+    a = torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64)
+    small = RSDS(Euclidean(3), a, {"flow_scale": 0.2}, seed=3)
+    large = RSDS(Euclidean(3), 7.0 * a, {"flow_scale": 1.4}, seed=3)
+    x = _starts(small, 16, 1)
+    with torch.no_grad():
+        assert torch.allclose(large.psi(7.0 * x), 7.0 * small.psi(x), atol=1e-12)
+        # velocities: the unit direction is the same, the magnitude is the model's own
+        u_small = small.velocity(x) / small.velocity(x).norm(dim=-1, keepdim=True)
+        u_large = large.velocity(7.0 * x) / large.velocity(7.0 * x).norm(dim=-1, keepdim=True)
+    assert torch.allclose(u_small, u_large, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ["S2", "R3xS3", "SPD2"])
+def test_scaled_flow_keeps_the_exact_inverse_and_pullback(name):
+    model = _model(name, 0, flow_scale=0.3)
+    x = _starts(model, 8 if name == "SPD2" else 32, 0)
+    with torch.no_grad():
+        assert (model.inverse(model.psi(x)) - x).abs().max() < INVERSE_ATOL
+    assert_pullback_matches_fd(model, x)
+    assert (model.max_step_lipschitz(x) < 1).all()

@@ -95,3 +95,20 @@ def test_trains_on_r3xs3():
     with torch.no_grad():
         assert R3S3.check_tangent(x, model.velocity(x), atol=1e-12) is None
     assert model.metadata["final_loss"] < model.metadata["loss_history"][0]
+
+
+def test_flow_scale_defaults_to_half_the_extent_and_survives_the_model_file(demos, tmp_path):
+    from models import load_model, save_model
+    from models.demos import common_goal, validate_demos
+
+    _, extent = common_goal(S2, validate_demos(demos, S2))
+    model = train(demos, S2, **FAST)
+    assert model.hyper["flow_scale"] == pytest.approx(0.5 * extent) == model.eta.scale
+    assert train(demos, S2, flow_scale=2, **FAST).hyper["flow_scale"] == 2.0
+    with pytest.raises(ValueError, match="flow_scale"):
+        train(demos, S2, flow_scale=-1.0, **FAST)
+    save_model(model, tmp_path / "m.rsds")
+    back = load_model(tmp_path / "m.rsds")
+    x = demos[1][0][::40]
+    assert back.hyper["flow_scale"] == model.hyper["flow_scale"]
+    assert torch.equal(back.velocity(x), model.velocity(x))
