@@ -48,12 +48,13 @@ class EtaMLP(nn.Module):
     the step bound on samples (``max_step_lipschitz``).
 
     With a ``scale`` s (and the ``centre`` c, the attractor), eta(z, t) = s MLP((z - c) / s, t):
-    the network sees the data at unit size whatever their size in radians or metres (a shape
-    0.3 rad across otherwise lies in the nearly linear part of the first tanh layer), and the
-    flow moves points by the data's size, not by one unit.  s cancels in Lip_z(eta), so the
-    step bound above is unchanged.  The map is folded into the first and last layers
-    (``effective_parameters``): every consumer of the weights, the compiled path included,
-    computes the same function.  scale None: MLP(z, t) (models before the scale existed).
+    the network sees the data at one size whatever their size in radians or metres (``train``:
+    s = half the data extent, inputs within 2; a shape 0.3 rad across otherwise lies in the
+    nearly linear part of the first tanh layer), and the flow moves points by the data's size.
+    s cancels in Lip_z(eta), so the step bound above is unchanged.  The map is folded into the
+    first and last layers (``effective_parameters``): every consumer of the weights, the
+    compiled path included, computes the same function.  scale None: MLP(z, t) (models before
+    the scale existed).
     """
 
     def __init__(self, n: int, width: int, hidden_layers: int, layer_lipschitz: float | None,

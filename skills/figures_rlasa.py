@@ -120,7 +120,7 @@ def write_rlasa_figures(out: Path, shape: str, seed: int, skill, figure_data: di
     _strip(strip, rows, spd)
     fig.suptitle(f"{shape} on {where}: demonstrations (black, held-out dashed) and "
                  "reproductions", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))  # the title above the panels' own
     fig.savefig(out / f"fig_paths_{shape}{suffix}.png", dpi=110)
     plt.close(fig)
 
@@ -139,6 +139,6 @@ def write_rlasa_figures(out: Path, shape: str, seed: int, skill, figure_data: di
                   unit)
     fig.suptitle(f"{shape}: {len(ok)} success-rate starts on {where} (green: converged, "
                  "red: not, with its rollout)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.92))  # the title above the panels' own
     fig.savefig(out / f"fig_stability_{shape}{suffix}.png", dpi=110)
     plt.close(fig)

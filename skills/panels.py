@@ -74,7 +74,9 @@ def _panel(ax, skill, learned, geodesic, ratio: float, method: str) -> None:
             ax.plot(p[:, 0], p[:, 1], style, color=color, lw=1.6 if bold else 0.7,
                     alpha=1.0 if bold else 0.6)
     ax.plot(0, 0, marker="*", color="gold", ms=8, mec="k")
-    ax.set_aspect("equal")
+    # equal scales by widening the data limits, not by shrinking the box: every panel fills
+    # its cell, so a tall shape's title cannot run into the row above
+    ax.set_aspect("equal", adjustable="datalim")
     ax.set_xticks([])
     ax.set_yticks([])
     ok = ratio <= FIDELITY_TARGET
@@ -91,7 +93,7 @@ def write_panels(path: Path, rows: list[dict], load_skill, model_dir: Path, *,
     seed = min(int(r["seed"]) for r in rows)
     n_cols = min(COLUMNS, len(shapes))  # a short study is not a wide empty page
     n_rows = math.ceil(len(shapes) / n_cols)
-    fig, axes = plt.subplots(n_rows, n_cols, figsize=(max(1.9 * n_cols, 6.4), 2.1 * n_rows + 0.4),
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(max(1.9 * n_cols, 6.4), 1.75 * n_rows + 0.5),
                              squeeze=False)
     for ax in axes.flat[len(shapes):]:
         ax.axis("off")
@@ -104,6 +106,8 @@ def write_panels(path: Path, rows: list[dict], load_skill, model_dir: Path, *,
     fig.suptitle(f"{METHOD_LABELS[method]} (blue) against the geodesic field (orange, dashed), "
                  f"seed {seed}\ndemonstrations grey, the held-out one black; red title: DTWD "
                  f"above {FIDELITY_TARGET:g} of the geodesic field's", fontsize=7)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()))
+    # fixed margins: tight_layout with equal-aspect panels left a band above the first row
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.02, top=1 - 0.85 / fig.get_figheight(),
+                        wspace=0.08, hspace=0.45)
     fig.savefig(path, dpi=110)
     plt.close(fig)
