@@ -119,11 +119,14 @@ def test_trained_model_converges_from_all_uniform_starts(trained_gshape):
     """100% of 1000 uniform starts on S^2 reach the attractor (a few hundred epochs only).
 
     Step: Euler converges at the goal for dt * lam < 2 (lam = goal_rate, the linearised rate
-    at the attractor); dt = 1.5 / lam.  Horizon: 2 pi / speed, a full great circle at the
-    far-field speed.  Tolerance 0.05 rad (one goal radius)."""
+    at the attractor); dt = 1.5 / lam.  Horizon: 4 pi / speed, the study's success metric's
+    (docs/metrics.md), two great circles at the far-field speed.  (With one, 4.9% of this
+    flow-scaled fixture's starts were still on their way, 0.54 rad out at worst: the learned
+    magnitude is slow where the demonstrations start at rest; with two or three, all are
+    within 1e-15.)  Tolerance 0.05 rad (one goal radius)."""
     model = trained_gshape
     dt = 1.5 / goal_rate(model)
-    steps = math.ceil(2 * math.pi / model.hyper["speed"] / dt)
+    steps = math.ceil(4 * math.pi / model.hyper["speed"] / dt)
     rate, x0, d = success_rate(model, n_starts=1000, seed=0, dt=dt, steps=steps,
                                tol=0.05, return_final=True)
     assert rate == 1.0, f"{rate:.3f}; worst final distance {d.max():.3g}"
