@@ -23,18 +23,16 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
+from bench_teach_targets import SHIPPED, shipped_demos
 
 import models
 from models.manifolds import Euclidean, Sphere, pose_manifold
-from services.trainer.demofile import load_demos
+from services.skill_server.registry import geodesic_pose_model
 from skills.metrics import dtwd, reproduce
-from skills.preprocess import preprocess
 
-SHIPPED = Path(__file__).resolve().parent.parent / "skills" / "shipped"
 DT, STEPS, N_AWAY, AWAY_M = 0.01, 3000, 50, 0.15
 
 
@@ -62,16 +60,14 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     shipped = models.load_model(SHIPPED / f"{args.skill}.rsds")
     goal = shipped.attractor
-    _, recordings = load_demos(SHIPPED / f"{args.skill}_demos.npz")
-    demos = preprocess([(t, x) for x, t in recordings], pose_manifold().spec(),
-                       target=goal.numpy())
+    demos = shipped_demos(args.skill, goal.numpy())
     t0 = time.perf_counter()
     retrained = models.train(demos[:-1], pose_manifold(), epochs=args.epochs, lr=args.lr,
                              lr_decay_epoch=int(args.epochs * 2 / 3), seed=args.seed,
                              far_weight=args.far_weight, validation=demos[-1:], progress=False)
     out = {"skill": args.skill, "epochs": args.epochs, "far_weight": args.far_weight,
            "train_s": time.perf_counter() - t0, "flow_scale": retrained.hyper["flow_scale"]}
-    geodesic = models.RSDS.geodesic(pose_manifold(), goal, speed=0.25, goal_radius=0.05)
+    geodesic = geodesic_pose_model(goal)
     held = torch.as_tensor(demos[-1][0])
     for name, model in (("shipped", shipped), ("retrained", retrained), ("geodesic", geodesic)):
         path = reproduce(model, held[:1], DT, [STEPS])[0]

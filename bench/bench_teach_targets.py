@@ -34,6 +34,7 @@ import models
 import sim
 from models.fast.field import compile_field
 from models.manifolds import Euclidean, Sphere, pose_manifold
+from services.skill_server.registry import geodesic_pose_model
 from services.trainer.demofile import load_demos
 from sim import quaternion as quat
 from skills.metrics import dtwd
@@ -119,15 +120,19 @@ def fidelity(robot, field, geodesic, attractor, demo: np.ndarray) -> dict:
     return out
 
 
+def shipped_demos(skill: str, attractor: np.ndarray) -> list:
+    """The skill's shipped recordings, preprocessed toward ``attractor`` as make_shipped did:
+    (poses, velocities) per demonstration, the held-out one last."""
+    _, recordings = load_demos(SHIPPED / f"{skill}_demos.npz")
+    return preprocess([(t, x) for x, t in recordings], pose_manifold().spec(), target=attractor)
+
+
 def bench_skill(skill: str, n_random: int, seed: int) -> dict:
     model = models.load_model(SHIPPED / f"{skill}.rsds")
     attractor = model.attractor.detach().numpy().astype(np.float64)
     field = compile_field(model)
-    geodesic = compile_field(models.RSDS.geodesic(pose_manifold(), torch.as_tensor(attractor),
-                                                  speed=0.25, goal_radius=0.05))
-    _, recordings = load_demos(SHIPPED / f"{skill}_demos.npz")
-    demos = [x for x, _ in preprocess([(t, x) for x, t in recordings], pose_manifold().spec(),
-                                      target=attractor)]
+    geodesic = compile_field(geodesic_pose_model(torch.as_tensor(attractor)))
+    demos = [x for x, _ in shipped_demos(skill, attractor)]
     rng = np.random.default_rng(seed)
     out: dict = {}
     with sim.Simulation() as world:

@@ -31,14 +31,19 @@ _scratch = threading.local()
 BUILTIN_ATTRACTOR = np.array([0.5, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0])  # hand down, (x, y, z, w)
 
 
+def geodesic_pose_model(attractor: torch.Tensor):
+    """The built-in geodesic skill's field on R^3 x S^3 toward ``attractor`` (also the
+    no-learning reference of the pose benchmarks)."""
+    return models.RSDS.geodesic(pose_manifold(), attractor, speed=0.25, goal_radius=0.05)
+
+
 def builtin_skills() -> dict[str, object]:
     """Skills every server hosts before any model is trained: the geodesic field on R^3 x S^3.
 
     It is the RSDS latent system with the identity diffeomorphism, a true stable DS toward
     ``BUILTIN_ATTRACTOR``; goal shifts move it anywhere.
     """
-    attractor = torch.as_tensor(BUILTIN_ATTRACTOR, dtype=torch.float64)
-    model = models.RSDS.geodesic(pose_manifold(), attractor, speed=0.25, goal_radius=0.05)
+    model = geodesic_pose_model(torch.as_tensor(BUILTIN_ATTRACTOR, dtype=torch.float64))
     model.metadata.update({"skill": "geodesic", "version": 1,
                            "description": "geodesic field toward the attractor"})
     return {"geodesic": model}
