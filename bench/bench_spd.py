@@ -1,4 +1,5 @@
-"""SPD(2) beside S^2: the torch path (velocity, velocity + backward) and the compiled fast path.
+"""SPD(2) beside S^2: the torch path (velocity, velocity + backward) and the compiled fast path;
+SPD(3)'s fast path (the general-n kernels) beside its torch path.
 
     .venv/bin/python bench/bench_spd.py [--states 300] [--reps 3] [--single-reps 2000]
 
@@ -6,11 +7,11 @@ Both models have the library's default flow (3 x 32 tanh, 4 charts x 8 Euler ste
 timed on the same number of states (SPD: uniform in the geodesic ball of radius 1.5 around I;
 S^2: uniform), one torch thread, best of ``--reps``.  ``block_matrix_exp`` times SPD(2) again
 with the general-n formulas (torch.linalg.matrix_exp of block matrices) instead of the 2 x 2
-closed forms, the cost before them.  ``fast_path``: per manifold, ``models.fast``'s
-``velocity`` against ``model.velocity`` (torch.no_grad, one thread) side by side on the same
-states, medians: one state a call (states cycled, ``--single-reps`` fast calls, a tenth of
-that for torch) and the batch of ``--states`` (``--reps`` x 5 calls each), with the largest
-difference between the two.  Prints one JSON document; the machine's load beside.
+closed forms, the cost before them.  ``fast_path``: per manifold (SPD(2), S^2, SPD(3)),
+``models.fast``'s ``velocity`` against ``model.velocity`` (torch.no_grad, one thread) side by
+side on the same states, medians: one state a call (states cycled, ``--single-reps`` fast
+calls, a tenth of that for torch) and the batch of ``--states`` (``--reps`` x 5 calls each),
+with the largest difference between the two.  Prints one JSON document; the machine's load beside.
 """
 
 from __future__ import annotations
@@ -95,10 +96,13 @@ def main() -> None:
            "S2": _time(RSDS(s2, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)), x_s2,
                        args.reps),
            "SPD2_closed_form": _time(RSDS(spd, eye), x_spd, args.reps)}
+    spd3, eye3 = SPD(3), torch.eye(3, dtype=torch.float64).reshape(-1)
+    x_spd3 = spd3.random_uniform(args.states, generator=g, center=eye3, radius=1.5)
     out["fast_path"] = {
         "SPD2": _fast_vs_torch(RSDS(spd, eye), x_spd, args.single_reps, 5 * args.reps),
         "S2": _fast_vs_torch(RSDS(s2, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)),
-                             x_s2, args.single_reps, 5 * args.reps)}
+                             x_s2, args.single_reps, 5 * args.reps),
+        "SPD3": _fast_vs_torch(RSDS(spd3, eye3), x_spd3, args.single_reps, 5 * args.reps)}
     # the general-n formulas for n = 2, in place of the closed forms
     saved = _expm.expm, _expm.dexpm, _expm.d2expm
     import models.manifolds.spd as spd_module

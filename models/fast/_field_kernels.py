@@ -27,6 +27,7 @@ from numba import njit
 from ._layout_kernels import carve, unpack
 from ._manifold_kernels import (
     SPD,
+    SPDN,
     SPHERE,
     chart_velocity_jvp_inplace,
     dist,
@@ -40,6 +41,8 @@ from ._manifold_kernels import (
 from ._mlp_kernels import mlp_jvp
 from ._simd import borrowed
 from ._spd_kernels import normalise as spd_normalise
+from ._spdn_kernels import matrix_size
+from ._spdn_kernels import normalise as spdn_normalise
 
 
 # --- the discrete psi with its exact differential (flow.integrate) -------------------------------
@@ -254,6 +257,9 @@ def normalise_batch(xs, ftype, fstart, fsize, atol, out):
         for f in range(ftype.shape[0]):
             a = fstart[f]
             if ftype[f] == SPD and not spd_normalise(xs, s, a, atol, out):
+                return s
+            if ftype[f] == SPDN and not spdn_normalise(xs, s, a, matrix_size(fsize[f]), atol,
+                                                       out):
                 return s
             if ftype[f] != SPHERE:
                 continue

@@ -14,13 +14,20 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._manifold_kernels import CACHE_WIDTH
+from . import _spdn_kernels as spdn
+from ._manifold_kernels import CACHE_WIDTH, SPDN
 from ._mlp_kernels import padded
 
 # ip header: n, d, has_flow, n_charts, steps, rk4, U, hidden, P, F, MF, product,
-# centres, OF, project; then the layouts (flow: ftype, fstart, fsize, fdim; magnitude and
-# output: ftype, fstart, fsize)
-_HEADER = 15
+# centres, OF, project, the chart-step cache's row width; then the layouts (flow: ftype,
+# fstart, fsize, fdim; magnitude and output: ftype, fstart, fsize)
+_HEADER = 16
+
+
+def cache_width(ftype, fsize) -> int:
+    """The chart-step cache's row width for a flow layout: CACHE_WIDTH, or an SPD(n) row."""
+    return max([CACHE_WIDTH] + [spdn.cache_width(spdn.matrix_size(m))
+                                for t, m in zip(ftype, fsize, strict=True) if t == SPDN])
 
 
 def pack(n, flow_layout, fdim, has_flow, net, charts, y_star, mag, out_layout, project):
@@ -30,7 +37,7 @@ def pack(n, flow_layout, fdim, has_flow, net, charts, y_star, mag, out_layout, p
     d = int(fdim.sum())
     head = [n, d, int(has_flow), *charts, net[0].shape[1], net[2].shape[0], net[5].shape[1],
             len(fdim), len(mt), int(product), centers.shape[0], len(out_layout[0]),
-            int(project)]
+            int(project), cache_width(flow_layout[0], flow_layout[2])]
     ip = np.concatenate([np.array(head, np.int64), *flow_layout, fdim, mt, ms, mz,
                          *out_layout]).astype(np.int64)
     parts = [*net, y_star, centers, sigma, rbf_w,
@@ -106,23 +113,23 @@ def unpack(fp, ip):
 
 def work_size(ip) -> int:
     """Float64 elements of the work buffer of ``carve``."""
-    n, d, width, pn, nf = (int(ip[i]) for i in (0, 1, 6, 8, 9))
+    n, d, width, pn, nf, cw = (int(ip[i]) for i in (0, 1, 6, 8, 9, 15))
     lanes = d + 1
-    return lanes * (n + 2 * width + pn) + n + d * n + CACHE_WIDTH * nf \
+    return lanes * (n + 2 * width + pn) + n + d * n + cw * nf \
         + 5 * n + 5 * d * n + 3 * d * n + n + d * d + d + 2 * n
 
 
 @njit(cache=True)
 def carve(work, ip):
     """(wk, u, v) of ``_field_kernels.velocity_batch`` as views into ``work``."""
-    n, d, width, pn, nf = ip[0], ip[1], ip[6], ip[8], ip[9]
+    n, d, width, pn, nf, cw = ip[0], ip[1], ip[6], ip[8], ip[9], ip[15]
     za, o = _take(work, 0, d + 1, n)
     a, o = _take(work, o, d + 1, width)
     b, o = _take(work, o, d + 1, width)
     zo, o = _take(work, o, d + 1, pn)
     z, o = _take(work, o, 1, n)
     dz, o = _take(work, o, d, n)
-    cache, o = _take(work, o, nf, CACHE_WIDTH)
+    cache, o = _take(work, o, nf, cw)
     ws = (z[0], dz, cache, (za, a, b, zo))
     flat, o = _take(work, o, 5, (1 + d) * n)  # c, w, inc, wt, acc, each with its frame
     b = flat.reshape((5, 1 + d, n))

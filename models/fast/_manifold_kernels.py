@@ -2,8 +2,8 @@
 
 Each mirrors a torch function of ``models/manifolds`` (named in its docstring): the same
 formulas, series/closed-form branches and thresholds, so the results agree to float64 rounding.
-A manifold is a *layout*: per factor its type (``EUCLID``, ``SPHERE`` or ``SPD``: SPD(2),
-whose kernels are ``_spd_kernels``), first ambient
+A manifold is a *layout*: per factor its type (``EUCLID``, ``SPHERE``, ``SPD``: SPD(2), whose
+kernels are ``_spd_kernels``, or ``SPDN``: SPD(n) for n != 2, ``_spdn_kernels``), first ambient
 coordinate and number of coordinates (``ftype, fstart, fsize``), and for ``tangent_basis``
 the intrinsic dimensions ``fdim``.  A frame is a (k, n) array of k directional derivatives;
 products carry the full frame through every factor, as ``Product._map_jvp`` does.
@@ -22,71 +22,31 @@ import numpy as np
 import torch
 from numba import njit
 
-from ..manifolds import _series, sphere
+from ..manifolds import sphere
 from . import _spd_kernels as spd
+from . import _spdn_kernels as spdn
+from ._sphere_kernels import (
+    cos_sinc_q2,
+    dq2_ds,
+    householder,
+    householder_row,
+    sphere_cos_sin2,
+)
 
 EUCLID = 0
 SPHERE = 1
 SPD = 2
+SPDN = 3
 CACHE_WIDTH = spd.SPD_CACHE  # a factor's row of the chart-step cache (a sphere uses 4)
+
 
 TINY = np.finfo(np.float64).tiny
 SQRT_TINY = math.sqrt(TINY)
-# the torch path's float64 thresholds, read from it so that the two cannot drift apart
-SERIES_BELOW = _series._SERIES_BELOW[torch.float64]
+# the torch path's float64 threshold, read from it so that the two cannot drift apart
 LOG_SERIES_BELOW = sphere._LOG_SERIES_BELOW[torch.float64]
 
 
-# --- scalar series (models/manifolds/_series.py) -------------------------------------------------
-@njit(cache=True, inline="always")
-def cos_sinc_q2(s):
-    """cos(r), sin(r)/r, (r cos r - sin r)/r^3 at s = r^2 (``_series.cos_sinc_q2``)."""
-    if s < SERIES_BELOW:
-        cos = ((((-1.0 / 3628800 * s + 1.0 / 40320) * s - 1.0 / 720) * s + 1.0 / 24) * s
-               - 0.5) * s + 1.0
-        sinc = ((((-1.0 / 39916800 * s + 1.0 / 362880) * s - 1.0 / 5040) * s + 1.0 / 120) * s
-                - 1.0 / 6) * s + 1.0
-        q2 = ((((1.0 / 518918400 * s - 1.0 / 3991680) * s + 1.0 / 45360) * s - 1.0 / 840) * s
-              + 1.0 / 30) * s - 1.0 / 3
-        return cos, sinc, q2
-    r = math.sqrt(s)
-    cos = math.cos(r)
-    sinc = math.sin(r) / r
-    return cos, sinc, (cos - sinc) / s
-
-
-@njit(cache=True, inline="always")
-def dq2_ds(s, sinc, q2):
-    """d q2 / d(r^2) (``_series.dq2_ds``)."""
-    if s < SERIES_BELOW:
-        return (((5.0 / 518918400 * s - 4.0 / 3991680) * s + 3.0 / 45360) * s
-                - 2.0 / 840) * s + 1.0 / 30
-    return -(sinc + 3.0 * q2) / (2.0 * s)
-
-
 # --- manifold verbs on one state --------------------------------------------------------------
-@njit(cache=True)
-def householder(x, a, m):
-    """(sign, |v|^2) of v = x_f + sign(x_last) e_last for the sphere factor x_f = x[a:a+m]: the
-    reflection H = I - 2 v v^T / |v|^2 maps e_last to -sign x_f, so its first m-1 rows span
-    the tangent space (``Sphere.tangent_basis``)."""
-    sign = 1.0 if x[a + m - 1] >= 0 else -1.0
-    vv = 0.0
-    for i in range(m):
-        vi = x[a + i] + (sign if i == m - 1 else 0.0)
-        vv += vi * vi
-    return sign, vv
-
-
-@njit(cache=True)
-def householder_row(x, a, m, r, sign, vv, scale, out):
-    """out[a:a+m] <- scale * row r (< m - 1) of the reflection of ``householder``."""
-    vr = x[a + r]
-    for i in range(m):
-        vi = x[a + i] + (sign if i == m - 1 else 0.0)
-        out[a + i] = scale * ((1.0 if i == r else 0.0) - 2.0 * vr * vi / vv)
-
-
 @njit(cache=True)
 def tangent_basis(ftype, fstart, fsize, fdim, x, out):
     """Orthonormal rows spanning T_x into out (d, n) (``tangent_basis`` of each manifold)."""
@@ -100,6 +60,8 @@ def tangent_basis(ftype, fstart, fsize, fdim, x, out):
                 out[row + i, a + i] = 1.0
         elif ftype[f] == SPD:
             spd.basis_rows(a, row, out)
+        elif ftype[f] == SPDN:
+            spdn.basis_rows(a, spdn.matrix_size(m), row, out)
         else:
             sign, vv = householder(x, a, m)
             for r in range(m - 1):
@@ -120,6 +82,9 @@ def logmap(ftype, fstart, fsize, x, y, out):
         if ftype[f] == SPD:
             spd.logmap(a, x, y, out)
             continue
+        if ftype[f] == SPDN:
+            spdn.logmap(a, spdn.matrix_size(m), x, y, out)
+            continue
         c, s2 = sphere_cos_sin2(x, y, a, m)
         if c < 0 and s2 < SQRT_TINY:  # cut locus: pi times the first tangent basis row
             sign, vv = householder(x, a, m)
@@ -132,20 +97,6 @@ def logmap(ftype, fstart, fsize, x, y, out):
             ratio = math.atan2(s, c) / s
         for i in range(a, a + m):
             out[i] = ratio * (y[i] - c * x[i])
-
-
-@njit(cache=True)
-def sphere_cos_sin2(x, y, a, m):
-    """(cos, sin^2) of the angle between the unit vectors x[a:a+m] and y[a:a+m]; the sine from
-    the residual y - cos x, which stays accurate where the angle is small."""
-    c = 0.0
-    for i in range(a, a + m):
-        c += x[i] * y[i]
-    s2 = 0.0
-    for i in range(a, a + m):
-        ui = y[i] - c * x[i]
-        s2 += ui * ui
-    return c, s2
 
 
 @njit(cache=True)
@@ -184,6 +135,8 @@ def dist(ftype, fstart, fsize, product, x, y):
             d = math.sqrt(n2) if n2 > TINY else 0.0
         elif ftype[f] == SPD:
             d = spd.dist(a, x, y)
+        elif ftype[f] == SPDN:
+            d = spdn.dist(a, spdn.matrix_size(m), x, y)
         else:
             c, s2 = sphere_cos_sin2(x, y, a, m)
             d = math.atan2(math.sqrt(max(s2, TINY)), c)
@@ -204,6 +157,9 @@ def proju_inplace(ftype, fstart, fsize, x, v):
         if ftype[f] == SPD:
             spd.proju(a, v)
             continue
+        if ftype[f] == SPDN:
+            spdn.proju(a, spdn.matrix_size(fsize[f]), v)
+            continue
         m = fsize[f]
         xv = 0.0
         for i in range(a, a + m):
@@ -216,7 +172,7 @@ def proju_inplace(ftype, fstart, fsize, x, v):
 @njit(cache=True, inline="always")
 def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
     """z = Exp_c(w) and dz along the frames dc, dw; cache[f] = (s, cos, sinc, q2) on a sphere
-    (``spd.expmap_jvp``'s on SPD)."""
+    (``spd.expmap_jvp``'s on SPD(2), ``spdn.expmap_jvp``'s on SPD(n))."""
     kd = dc.shape[0]
     for f in range(ftype.shape[0]):
         a = fstart[f]
@@ -230,6 +186,9 @@ def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
             continue
         if ftype[f] == SPD:
             spd.expmap_jvp(a, c, w, dc, dw, z, dz, cache, f)
+            continue
+        if ftype[f] == SPDN:
+            spdn.expmap_jvp(a, spdn.matrix_size(fsize[f]), c, w, dc, dw, z, dz, cache[f])
             continue
         s = 0.0
         for i in range(a, b):
@@ -263,6 +222,9 @@ def output_tangent_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
         if ftype[f] == SPD:
             spd.output_tangent_jvp(a, x, v, dx, dv)
             continue
+        if ftype[f] == SPDN:
+            spdn.output_tangent_jvp(a, spdn.matrix_size(fsize[f]), x, v, dx, dv)
+            continue
         b = a + fsize[f]
         xv = 0.0
         for i in range(a, b):
@@ -293,6 +255,9 @@ def chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, xi, dc, dw, dxi, cach
         a = fstart[f]
         if ftype[f] == SPD:
             spd.chart_velocity_jvp(a, w, xi, dc, dw, dxi, cache, f)
+            continue
+        if ftype[f] == SPDN:
+            spdn.chart_velocity_jvp(a, spdn.matrix_size(fsize[f]), w, xi, dc, dw, dxi, cache[f])
             continue
         b = a + fsize[f]
         s = cache[f, 0]

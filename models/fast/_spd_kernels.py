@@ -14,8 +14,7 @@ E_11, (E_01 + E_10)/sqrt 2 (``sym_basis``), and Log and dist from the closed-for
 m +- rad of a 2 x 2 matrix (smallest one det / largest, no cancellation), with log's divided
 difference by the series of atanh(t)/t where the eigenvalues (nearly) coincide.
 
-Only n = 2: general n would need ``matrix_exp`` of block matrices and ``eigh`` in numba; the
-layout refuses other n with a clear error (``field._factors``).
+Only n = 2: other n go to ``_spdn_kernels`` (``eigh`` and divided differences of exp).
 """
 
 from __future__ import annotations

@@ -3,11 +3,11 @@
 The fast path is a snapshot of the model's weights (the spectral-norm-capped effective
 weights, the RBF centres, widths and weights, y* = psi(x*)) handed to one compiled numba
 kernel (``_field_kernels.velocity_batch``; the manifold verbs in ``_manifold_kernels``,
-SPD(2)'s in ``_spd_kernels``, the MLP in ``_mlp_kernels``) that runs the training path's
-maths state by state: the same charts, Euler/RK4 steps, exact differential along the
-tangent frame, d x d pullback solve, magnitude, goal factor and projection.  It agrees with
-``model.velocity`` to float64 rounding (tested to 1e-9); it does not follow later changes to
-the model's weights: compile again after training.
+SPD(2)'s in ``_spd_kernels``, SPD(n)'s in ``_spdn_kernels``, the MLP in ``_mlp_kernels``)
+that runs the training path's maths state by state: the same charts, Euler/RK4 steps, exact
+differential along the tangent frame, d x d pullback solve, magnitude, goal factor and
+projection.  It agrees with ``model.velocity`` to float64 rounding (tested to 1e-9); it does
+not follow later changes to the model's weights: compile again after training.
 """
 
 from __future__ import annotations
@@ -23,12 +23,11 @@ from ..manifolds import SPD, Euclidean, Manifold, Product, Sphere
 from ..rsds import RSDS, EuclideanFlow
 from ._field_kernels import normalise_batch, velocity_batch
 from ._layout_kernels import pack, work_size
-from ._manifold_kernels import EUCLID, SPHERE
+from ._manifold_kernels import EUCLID, SPDN, SPHERE
 from ._manifold_kernels import SPD as SPD_FACTOR
 
 _SOLVERS = {"euler": False, "rk4": True}
-# the factors the kernels know (SPD: n = 2 only, the closed forms of _expm.py; general n would
-# need matrix_exp of block matrices and eigh inside the kernel)
+# the factors the kernels know (SPD(2) by its closed forms, SPD(n) otherwise by eigh)
 _FACTOR_TYPES = {Euclidean: EUCLID, Sphere: SPHERE, SPD: SPD_FACTOR}
 _MIN_CHUNK = 64  # states per thread below which splitting a batch does not pay
 _CPUS = os.cpu_count() or 1
@@ -48,17 +47,23 @@ def _pool() -> ThreadPoolExecutor:
 def _factors(manifold: Manifold) -> list[Manifold]:
     if isinstance(manifold, Product):
         return [g for f in manifold.factors() for g in _factors(f)]
-    if type(manifold) in _FACTOR_TYPES and (type(manifold) is not SPD or manifold.n == 2):
+    if type(manifold) in _FACTOR_TYPES:
         return [manifold]
     raise ValueError(f"the fast path does not support the manifold {manifold} "
-                     f"({type(manifold).__name__}); supported: Euclidean, Sphere, SPD(2) and "
+                     f"({type(manifold).__name__}); supported: Euclidean, Sphere, SPD and "
                      "products of them")
+
+
+def _code(factor: Manifold) -> int:
+    if type(factor) is SPD and factor.n != 2:
+        return SPDN
+    return _FACTOR_TYPES[type(factor)]
 
 
 def _layout(manifold: Manifold):
     """(type, first coordinate, coordinates) per factor, and the intrinsic dims."""
     facs = _factors(manifold)
-    ftype = np.array([_FACTOR_TYPES[type(f)] for f in facs], np.int64)
+    ftype = np.array([_code(f) for f in facs], np.int64)
     fsize = np.array([f.ambient_dim for f in facs], np.int64)
     fstart = np.concatenate([[0], np.cumsum(fsize)[:-1]]).astype(np.int64)
     fdim = np.array([f.dim for f in facs], np.int64)

@@ -1,13 +1,17 @@
-"""The fast path (models.fast) on SPD(2): the training path's velocity to 1e-9.
+"""The fast path (models.fast) on SPD(n): the training path's velocity to 1e-9.
 
-RSDS (Euler and RK4), EuclideanFlow plain and projected, RSDS.geodesic and a product with an
-SPD factor, with weights of trained scale (``test_fast.trained_looking``), at the goal I (R-LASA's
-100 I scaled to a unit goal, as the study loads it) and at 100 I itself.  States: uniform in
-the geodesic ball of radius 1.5 around the goal (the study's start distribution) and of radius
-4 (far), matrices with a repeated eigenvalue (c I, c != 1) and nearly repeated ones (gaps
-1e-12 .. 1e-2 across both series thresholds), states 1e-10 .. 1e-1 from the goal, and the goal
-itself.  SPD(n) for n != 2 is refused with a clear error.
+SPD(2) by its closed forms (``_spd_kernels``): RSDS (Euler and RK4), EuclideanFlow plain and
+projected, RSDS.geodesic and a product with an SPD factor, with weights of trained scale
+(``test_fast.trained_looking``), at the goal I (R-LASA's 100 I scaled to a unit goal, as the
+study loads it) and at 100 I itself.  States: uniform in the geodesic ball of radius 1.5 around
+the goal (the study's start distribution) and of radius 4 (far), matrices with a repeated
+eigenvalue (c I, c != 1) and nearly repeated ones (gaps 1e-12 .. 1e-2 across both series
+thresholds), states 1e-10 .. 1e-1 from the goal, and the goal itself.  SPD(1) and SPD(3) by
+the general kernels (``_spdn_kernels``: eigh and the divided differences of exp), the same
+models and states, and their divided differences against an independent reference.
 """
+
+import math
 
 import numpy as np
 import pytest
@@ -22,33 +26,42 @@ SPD2 = SPD(2)
 GOAL = [1.0, 0.0, 0.0, 1.0]  # R-LASA's goal 100 I, scaled to a unit goal (load_rlasa)
 
 
-def _rotated(lam: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Q diag(lam) Q^T for rotations by ``angles``, flattened row-major: (N, 4)."""
-    c, s = np.cos(angles), np.sin(angles)
-    q = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-    return (q * lam[:, None, :] @ q.transpose(0, 2, 1)).reshape(-1, 4)
+def _eye(n: int, scale: float = 1.0) -> list:
+    return (scale * np.eye(n)).ravel().tolist()
 
 
-def spd_states(goal, seed: int, n_uniform: int = 2000) -> np.ndarray:
+def _rotated(lam: np.ndarray, rng) -> np.ndarray:
+    """Q diag(lam) Q^T for random orthogonal Q, one per row of lam (N, n): (N, n^2)."""
+    n = lam.shape[1]
+    q = np.linalg.qr(rng.normal(size=(lam.shape[0], n, n)))[0]
+    return (q * lam[:, None, :] @ q.transpose(0, 2, 1)).reshape(-1, n * n)
+
+
+def spd_states(goal, seed: int, n_uniform: int = 2000, n_far: int = 200) -> np.ndarray:
     """The states of the module docstring, the goal last (``assert_agrees`` checks it is 0)."""
+    n = math.isqrt(len(goal))
+    m = SPD(n)
     g = torch.Generator().manual_seed(seed)
     att = torch.as_tensor(goal, dtype=torch.float64)
     scale = float(att[0])  # the goals here are multiples of I
-    near_ball = SPD2.random_uniform(n_uniform, generator=g, center=att, radius=1.5).numpy()
-    far = SPD2.random_uniform(200, generator=g, center=att, radius=4.0).numpy()
-    repeated = scale * np.array([[c, 0.0, 0.0, c] for c in (0.05, 0.5, 0.9, 0.999, 1.001, 3.0)])
+    near_ball = m.random_uniform(n_uniform, generator=g, center=att, radius=1.5).numpy()
+    far = m.random_uniform(n_far, generator=g, center=att, radius=4.0).numpy()
+    repeated = np.array([_eye(n, scale * c) for c in (0.05, 0.5, 0.9, 0.999, 1.001, 3.0)])
     gaps = np.logspace(-12, -2, 21)
     rng = np.random.default_rng(seed)
-    lam = np.stack([1.0 + gaps, np.ones_like(gaps)], -1) * rng.uniform(0.3, 3.0, (21, 1))
-    nearly = scale * _rotated(lam, rng.uniform(0, np.pi, 21))
+    lam = np.ones((21, n))
+    lam[:, 0] += gaps
+    nearly = scale * _rotated(lam * rng.uniform(0.3, 3.0, (21, 1)), rng)
     radii = torch.logspace(-10, -1, 40, dtype=torch.float64).unsqueeze(-1)
-    dirs = SPD2.proju(att.expand(40, -1), torch.randn(40, 4, generator=g, dtype=torch.float64))
-    near_goal = SPD2.expmap(att.expand(40, -1), radii * dirs / dirs.norm(dim=-1, keepdim=True))
+    dirs = m.proju(att.expand(40, -1), torch.randn(40, n * n, generator=g, dtype=torch.float64))
+    near_goal = m.expmap(att.expand(40, -1), radii * dirs / dirs.norm(dim=-1, keepdim=True))
     return np.concatenate([near_ball, far, repeated, nearly, near_goal.numpy(), [goal]])
 
 
 def assert_symmetric(v: np.ndarray, cols=slice(0, 4)):
-    mats = v[:, cols].reshape(-1, 2, 2)
+    k = v[:, cols].shape[1]
+    n = math.isqrt(k)
+    mats = v[:, cols].reshape(-1, n, n)
     assert np.array_equal(mats, mats.transpose(0, 2, 1)), "tangent velocities are symmetric"
 
 
@@ -125,13 +138,63 @@ def test_spd_batches_equal_their_states_one_by_one():
     assert np.abs(batch - ref).max() <= VELOCITY_ATOL
 
 
-def test_other_spd_sizes_are_refused_clearly():
-    for n in (1, 3):
-        with pytest.raises(ValueError, match=r"does not support the manifold SPD%d .*SPD\(2\)"
-                           % n):
-            compile_field(RSDS.geodesic(SPD(n), np.eye(n).reshape(-1)))
-    with pytest.raises(ValueError, match="SPD3"):
-        compile_field(RSDS.geodesic(Product(Euclidean(1), SPD(3)), [0.0, *np.eye(3).ravel()]))
+SPDN_CASES = [
+    ("rsds-euler", lambda m, g: RSDS(m, g, {"width": 16}, seed=1)),
+    ("rsds-rk4", lambda m, g: RSDS(m, g, {"width": 16, "solver": "rk4", "n_charts": 2}, seed=3)),
+    ("euclidean_flow", lambda m, g: EuclideanFlow(m, g, {"width": 16}, seed=4)),
+    ("projected_euclidean_flow", lambda m, g: EuclideanFlow(m, g, {"width": 16},
+                                                            projected=True, seed=5)),
+    ("geodesic", lambda m, g: RSDS.geodesic(m, g, speed=0.25, goal_radius=0.1)),
+]
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("n", [1, 3])
+@pytest.mark.parametrize("name,build", SPDN_CASES, ids=[c[0] for c in SPDN_CASES])
+def test_spd_n_fast_path_agrees_with_training_path(n, name, build):
+    """SPD(1) and SPD(3) through the general kernels; the geodesic field on SPD(3) also at
+    100 I.  (Random weights at inputs ~100 are not invertible on SPD(3): a step Lipschitz
+    constant of 2.6 and D psi singular, where the direction's sign is rounding on both paths;
+    the flow at 100 I is tested on SPD(2) above.)"""
+    goals = [_eye(n)] + ([_eye(n, 100.0)] if n == 3 and name == "geodesic" else [])
+    for goal in goals:
+        model = build(SPD(n), goal)
+        if name != "geodesic":
+            model = trained_looking(model, seed=len(name) + n)
+        _, v = assert_agrees(model, spd_states(goal, seed=n, n_uniform=150, n_far=30))
+        if name != "euclidean_flow":
+            assert_symmetric(v, slice(0, n * n))
+
+
+@pytest.mark.timeout(300)
+def test_product_with_an_spd3_factor():
+    """R^1 x SPD(3): the factor from offset 1 in every kernel, the cache row wide enough."""
+    m = Product(Euclidean(1), SPD(3))
+    att = [0.2, *_eye(3)]
+    model = trained_looking(RSDS(m, att, {"width": 16}, seed=21), seed=22)
+    xs = spd_states(_eye(3), seed=23, n_uniform=100, n_far=20)
+    pos = np.random.default_rng(24).uniform(-1, 1, (xs.shape[0], 1)) + att[0]
+    pos[-1] = att[0]
+    _, v = assert_agrees(model, np.concatenate([pos, xs], axis=1))
+    assert_symmetric(v, slice(1, 10))
+
+
+def test_exp_divided_differences_match_an_independent_reference():
+    """exp[x, y] and exp[x, y, z] of ``_spdn_kernels`` against the (0, 1) and (0, 2) entries of
+    the exponential of the bidiagonal matrix with x, y, z on its diagonal and ones above it,
+    with gaps from 0 across the series thresholds to 3."""
+    from models.fast import _spdn_kernels as spdn
+
+    rng = np.random.default_rng(25)
+    for gap in [0.0, *np.logspace(-12, 0.5, 30)]:
+        for _ in range(4):
+            x = rng.uniform(-3, 3)
+            y, z = x + gap * rng.uniform(-1, 1), x + gap * rng.uniform(-1, 1)
+            b = torch.tensor([[x, 1.0, 0.0], [0.0, y, 1.0], [0.0, 0.0, z]], dtype=torch.float64)
+            e = torch.linalg.matrix_exp(b)
+            for got, want in ((spdn.exp_dd1(x, y), e[0, 1]), (spdn.exp_dd2(x, y, z), e[0, 2]),
+                              (spdn.exp_dd2(z, x, y), e[0, 2]), (spdn.exp_dd2(y, z, x), e[0, 2])):
+                assert got == pytest.approx(float(want), rel=1e-13), (gap, x, y, z)
 
 
 def test_normalise_into_checks_spd_states_as_the_manifold_does():
@@ -212,3 +275,71 @@ def test_a_state_off_spd_is_nan_or_refused_as_on_the_torch_path():
     model = RSDS(SPD2, GOAL, {"width": 8}, seed=0)
     with pytest.raises(np.linalg.LinAlgError, match="state 1: .*not positive definite"):
         compile_field(model).velocity(x)
+
+
+def test_normalise_into_checks_spd3_states_as_the_manifold_does():
+    m = SPD(3)
+    fast = compile_field(RSDS.geodesic(m, _eye(3)))
+    x = spd_states(_eye(3), seed=26, n_uniform=20, n_far=5)
+    x[3, 1] += 0.5e-4  # float32-like asymmetry: accepted
+    out = np.empty_like(x)
+    assert fast.normalise_into(x, 1e-4, out) == -1
+    assert_symmetric(out, slice(0, 9))
+    np.testing.assert_allclose(out, m.projx(torch.from_numpy(x)).numpy(), rtol=0, atol=1e-15)
+    indefinite = np.diag([1.0, 2.0, -0.5]).ravel()
+    asymmetric = np.eye(3).ravel()
+    asymmetric[5] = 0.3
+    for row, value in ((4, indefinite), (2, asymmetric), (5, np.zeros(9)),
+                       (6, np.diag([1.0, 1.0, 1e-13]).ravel()), (7, np.full(9, np.nan))):
+        bad = x.copy()
+        bad[row] = value
+        assert fast.normalise_into(bad, 1e-4, out) == row
+        if np.isfinite(value).all():
+            assert m.check_point(torch.from_numpy(bad[row:row + 1])) is not None
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("n", [1, 3, 4])
+def test_spd_n_kernels_match_the_manifolds_verbs(n):
+    """``_spdn_kernels`` verb by verb against SPD(n)'s, frames of 3 directions: W from 0 (all
+    eigenvalues equal) to chart steps of size 1, base points C I among them.  Relative to
+    1e-10: at the largest steps the torch path's ``matrix_exp`` of block matrices is the less
+    accurate one (against 50-digit arithmetic, 8e-9 relative where these kernels had 5e-15,
+    on a chart coordinate with eigenvalues -19.6 .. 6.4)."""
+    from models.fast import _spdn_kernels as spdn
+
+    m, k = SPD(n), n * n
+    gen = torch.Generator().manual_seed(27)
+    count = 30
+    c = m.random_uniform(count, generator=gen, center=torch.tensor(_eye(n)), radius=2.0)
+    c[1] = torch.tensor(_eye(n, 2.5))
+    w = m.proju(c, torch.randn(count, k, generator=gen, dtype=torch.float64))
+    w = w * torch.logspace(-8, 0, count, dtype=torch.float64).unsqueeze(-1)
+    w[0] = 0.0
+    xi = m.proju(c, torch.randn(count, k, generator=gen, dtype=torch.float64))
+    e = torch.randn(count, k, generator=gen, dtype=torch.float64)
+    dc, dw, dxi = (m.proju(None, torch.randn(count, 3, k, generator=gen, dtype=torch.float64))
+                   for _ in range(3))
+    de = torch.randn(count, 3, k, generator=gen, dtype=torch.float64)
+    y = m.random_uniform(count, generator=gen, center=c[0], radius=2.0)
+    z_ref, dz_ref, cache_ref = m.chart_map_jvp(c, w, dc, dw)
+    f_ref, df_ref = m.chart_velocity_jvp(c, w, xi, dc, dw, dxi, cache=cache_ref)
+    o_ref, do_ref = m.output_tangent_jvp(c, e, dc, de)
+    log_ref, dist_ref = m.logmap(c, y), m.dist(c, y)
+    row = np.zeros(spdn.cache_width(n))
+    for i in range(count):
+        ci, wi, dci, dwi = (t[i].numpy().copy() for t in (c, w, dc, dw))
+        z, dz = np.empty(k), np.empty((3, k))
+        spdn.expmap_jvp(0, n, ci, wi, dci, dwi, z, dz, row)
+        f, df = xi[i].numpy().copy(), dxi[i].numpy().copy()
+        spdn.chart_velocity_jvp(0, n, wi, f, dci, dwi, df, row)
+        o, do = e[i].numpy().copy(), de[i].numpy().copy()
+        spdn.output_tangent_jvp(0, n, ci, o, dci, do)
+        lg = np.empty(k)
+        spdn.logmap(0, n, ci, y[i].numpy(), lg)
+        for got, want in ((z, z_ref), (dz, dz_ref), (f, f_ref), (df, df_ref), (o, o_ref),
+                          (do, do_ref), (lg, log_ref)):
+            want = want[i].numpy()
+            assert np.abs(got - want).max() <= 1e-10 * max(1.0, np.abs(want).max()), (i, got,
+                                                                                      want)
+        assert spdn.dist(0, n, ci, y[i].numpy()) == pytest.approx(float(dist_ref[i]), abs=1e-12)
