@@ -1,11 +1,14 @@
 """Teach, record and train the shipped pose skills, written to ``skills/shipped/``.
 
     .venv/bin/python -m apps.make_shipped [--epochs 800] [--tasks grasp draw] [--out DIR]
+                                          [--from-recordings]
 
 For each task of the scripted teacher (skills/teacher.py), ten demonstrations are taught by
 hand guiding in the simulator (apps/teach.py `record_task`) and written as
 ``<task>_demos.npz`` (poses and times, no velocities); they are preprocessed
-(skills/preprocess.py) and nine train the skill, the tenth is held out. The files are
+(skills/preprocess.py) and nine train the skill, the tenth is held out. With
+``--from-recordings`` the committed recordings are read instead of taught again, so that a
+retraining changes the model only. The files are
 committed, so a fresh clone serves them without training; this script is how they were made
 (its settings are stored in each model's metadata).
 """
@@ -21,6 +24,7 @@ import torch
 from apps.teach import record_task, save_recordings
 from models import save_model, success_rate, train
 from models.manifolds import pose_manifold
+from services.trainer.demofile import load_demos
 from skills.preprocess import DEFAULTS, preprocess
 from skills.teacher import TASKS
 
@@ -29,16 +33,28 @@ N_DEMOS = 10
 RATE_HZ = 10.0
 
 
-def make(task: str, args) -> None:
+def recordings_for(task: str, args) -> list:
+    """[(times, poses), ...]: taught now and written to ``--out``, or read from the committed
+    file with ``--from-recordings``."""
+    if args.from_recordings:
+        path = SHIPPED / f"{task}_demos.npz"
+        _, stored = load_demos(path)
+        print(f"{task}: {len(stored)} recorded demonstrations read from {path}")
+        return [(times, poses) for poses, times in stored]
     t0 = time.time()
     recordings = record_task(task, N_DEMOS, seed=args.seed, rate_hz=RATE_HZ)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    demo_file = save_recordings(out / f"{task}_demos.npz", recordings, task=task,
+    demo_file = save_recordings(Path(args.out) / f"{task}_demos.npz", recordings, task=task,
                                 rate_hz=RATE_HZ, robot="panda",
                                 extra={"teacher": f"skills.teacher.guide_paths({task!r}, "
                                                   f"{N_DEMOS}, seed={args.seed})"})
     print(f"{task}: {N_DEMOS} demonstrations taught in {time.time() - t0:.0f} s -> {demo_file}")
+    return recordings
+
+
+def make(task: str, args) -> None:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    recordings = recordings_for(task, args)
     demos = preprocess(recordings, pose_manifold().spec(), target=TASKS[task].target,
                        rate_hz=RATE_HZ)
     t1 = time.time()
@@ -67,6 +83,9 @@ def main(argv=None) -> int:
     parser.add_argument("--far-weight", type=float, default=0.0,
                         help="weight of the far-field prior (models/far_field.py; off: see "
                              "docs/results.md for what it trades)")
+    parser.add_argument("--from-recordings", action="store_true",
+                        help="train on the committed skills/shipped/<task>_demos.npz instead "
+                             "of teaching again")
     parser.add_argument("--tasks", nargs="+", default=sorted(TASKS), choices=sorted(TASKS))
     parser.add_argument("--out", default=str(SHIPPED),
                         help="folder of the demonstrations and models (default: the shipped one)")

@@ -1,8 +1,10 @@
 """The targets of the taught skills (issue 12, docs/results.md); prints one JSON object.
 
     .venv/bin/python bench/bench_teach_targets.py [--skills grasp draw] [--random 50]
+                                                  [--models DIR]
 
-In process (no services): the shipped model, compiled (models/fast), drives the simulated
+In process (no services): the shipped model (or ``DIR/<skill>.rsds``, a retrained candidate
+on the shipped recordings), compiled (models/fast), drives the simulated
 Panda through `sim.Executor` (lock-step, a query every 1 ms tick, the default tolerances of
 1 cm and 2 deg). Every start pose is reached from home by hand guiding (teach mode, then
 impedance holds it). For each skill:
@@ -127,8 +129,8 @@ def shipped_demos(skill: str, attractor: np.ndarray) -> list:
     return preprocess([(t, x) for x, t in recordings], pose_manifold().spec(), target=attractor)
 
 
-def bench_skill(skill: str, n_random: int, seed: int) -> dict:
-    model = models.load_model(SHIPPED / f"{skill}.rsds")
+def bench_skill(skill: str, n_random: int, seed: int, folder: Path = SHIPPED) -> dict:
+    model = models.load_model(folder / f"{skill}.rsds")
     attractor = model.attractor.detach().numpy().astype(np.float64)
     field = compile_field(model)
     geodesic = compile_field(geodesic_pose_model(torch.as_tensor(attractor)))
@@ -161,7 +163,9 @@ def bench_skill(skill: str, n_random: int, seed: int) -> dict:
                        "median_path_ratio": float(np.nanmedian([r["ratio"] for r in rs])),
                        "highest_above_start_and_goal_m": max(r["height"] for r in rs)}
         out["fidelity_held_out"] = fidelity(robot, field, geodesic, attractor, demos[HELD_OUT])
-    out["model_epochs"] = model.metadata.get("epochs")
+    out["model"] = {"file": str(folder / f"{skill}.rsds"), "epochs": model.metadata.get("epochs"),
+                    "far_weight": model.metadata.get("far_weight"),
+                    "flow_scale": model.hyper.get("flow_scale")}
     return out
 
 
@@ -170,11 +174,14 @@ def main(argv=None) -> int:
     parser.add_argument("--skills", nargs="+", default=["grasp", "draw"])
     parser.add_argument("--random", type=int, default=50, help="random starts per skill")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--models", type=Path, default=SHIPPED,
+                        help="folder of the <skill>.rsds to measure (default: the shipped one)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     t0 = time.time()
     result = {"bench": "teach_targets", "machine": platform.processor() or platform.machine(),
-              "skills": {s: bench_skill(s, args.random, args.seed) for s in args.skills}}
+              "skills": {s: bench_skill(s, args.random, args.seed, args.models)
+                         for s in args.skills}}
     result["wall_s"] = time.time() - t0
     print(json.dumps(result, indent=1))
     return 0
