@@ -34,7 +34,7 @@ _AGREE = 1e-7  # largest difference of the compiled path's velocities from the m
 def velocity_function(model):
     """``model.velocity`` as a torch (N, n) -> (N, n) function, computed by the compiled path
     where ``compile_field`` supports the model (RSDS and EuclideanFlow on spheres, Euclidean
-    spaces, SPD(2) and products), by the model otherwise (SPD(n), n != 2).  Non-finite
+    spaces, SPD(n) and products), by the model otherwise (another class or solver).  Non-finite
     states (a rollout that has already failed) get NaN velocities, as on the torch path; a
     batch that the compiled path refuses (a singular D psi) is computed by the torch path.
     The compiled path is first checked against the model on 4 states: where it disagrees

@@ -73,7 +73,7 @@ class HostedSkill:
         try:
             fast = compile_field(model)  # the same maths without autograd (models/fast)
         except ValueError as exc:  # a model the fast path does not know (another class or
-            # solver, SPD(n) for n != 2): serve it with torch, the same maths at ~100x the time
+            # solver): serve it with torch, the same maths at ~100x the time
             log.warning("skill %r v%s: no fast path (%s); serving with the torch path", name,
                         version, exc)
             fast = None
