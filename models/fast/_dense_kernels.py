@@ -44,22 +44,53 @@ def symmetrise(m):
 
 
 @njit(cache=True)
-def mm(x, y, out, tx=False, ty=False):
-    """out <- op(x) op(y), op the transpose where asked."""
+def mm(x, y, out):
+    """out <- x y."""
     n = out.shape[0]
     for i in range(n):
         for j in range(n):
             acc = 0.0
             for k in range(n):
-                acc += (x[k, i] if tx else x[i, k]) * (y[j, k] if ty else y[k, j])
+                acc += x[i, k] * y[k, j]
             out[i, j] = acc
 
 
 @njit(cache=True)
-def cong(g, s, tmp, out, t=False):
-    """out <- g s g^T (g^T s g with t), through tmp."""
-    mm(g, s, tmp, tx=t)
-    mm(tmp, g, out, ty=not t)
+def mm_tn(x, y, out):
+    """out <- x^T y."""
+    n = out.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += x[k, i] * y[k, j]
+            out[i, j] = acc
+
+
+@njit(cache=True)
+def mm_nt(x, y, out):
+    """out <- x y^T."""
+    n = out.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += x[i, k] * y[j, k]
+            out[i, j] = acc
+
+
+@njit(cache=True)
+def cong(g, s, tmp, out):
+    """out <- g s g^T, through tmp."""
+    mm(g, s, tmp)
+    mm_nt(tmp, g, out)
+
+
+@njit(cache=True)
+def cong_t(u, s, tmp, out):
+    """out <- u^T s u, through tmp."""
+    mm_tn(u, s, tmp)
+    mm(tmp, u, out)
 
 
 @njit(cache=True)

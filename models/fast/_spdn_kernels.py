@@ -22,8 +22,9 @@ when a - c >= ``F2_SERIES_BELOW``, else e^c sum_k h_k(a-c, b-c) / (k+2)!, h_k th
 homogeneous polynomial (u^k + u^(k-1) v + ... + v^k), to k = 8 (truncation below 1e-18).
 
 A factor's row of the chart-step cache (``cache_width(n)`` floats): G, G^-1, A, U (n x n each),
-l (n), F1 (n x n), F2 (n^3).  Temporary matrices are allocated per call; this path serves the
-rarer sizes (SPD(3) stiffness, manipulability), SPD(2) keeps its allocation-free kernels.
+l (n), F1 (n x n), F2 (n^3), then ``SCRATCH`` n x n matrices that the chart step's kernels
+use as temporaries (so that they allocate nothing; Log, dist and the request check, once a
+query, allocate theirs).
 """
 
 from __future__ import annotations
@@ -36,21 +37,24 @@ from numba import njit
 from ._dense_kernels import (
     chol,
     cong,
+    cong_t,
     exp_dd1,
     exp_dd2,
     frame_l,
     lsym,
-    mm,
+    mm_nt,
     read_sym,
     symmetrise,
     write_sym,
 )
 from ._spd_kernels import NAN, PD_FLOOR, RSQRT2
 
+SCRATCH = 12  # temporaries of chart_velocity_jvp, the most of any chart-step kernel
+
 
 def cache_width(n: int) -> int:
     """Floats of a factor's row of the chart-step cache (the module docstring's layout)."""
-    return 5 * n * n + n + n ** 3
+    return (5 + SCRATCH) * n * n + n + n ** 3
 
 
 @njit(cache=True, inline="always")
@@ -79,39 +83,42 @@ def eigen_parts(a_mat, row, n):
 
 @njit(cache=True)
 def views(row, n):
-    """(G, G^-1, A, U, l, F1, F2) of a factor's cache row."""
+    """(G, G^-1, A, U, l, F1, F2, scratch (SCRATCH, n, n)) of a factor's cache row."""
     nn = n * n
+    o = 5 * nn + n + nn * n
     return (row[:nn].reshape((n, n)), row[nn:2 * nn].reshape((n, n)),
             row[2 * nn:3 * nn].reshape((n, n)), row[3 * nn:4 * nn].reshape((n, n)),
             row[4 * nn:4 * nn + n], row[4 * nn + n:5 * nn + n].reshape((n, n)),
-            row[5 * nn + n:5 * nn + n + nn * n].reshape((n, n, n)))
+            row[5 * nn + n:o].reshape((n, n, n)),
+            row[o:o + SCRATCH * nn].reshape((SCRATCH, n, n)))
 
 
 @njit(cache=True)
-def dexp(u, f1, h, tmp, out, inverse=False):
+def dexp(u, f1, h, tmp, tmp2, out, inverse=False):
     """out <- Dexp(A)[H] = U (F1 o U^T H U) U^T, or its inverse (F1 divides)."""
-    cong(u, h, tmp, out, t=True)
+    cong_t(u, h, tmp, tmp2)
     n = out.shape[0]
     for i in range(n):
         for j in range(n):
-            out[i, j] = out[i, j] / f1[i, j] if inverse else out[i, j] * f1[i, j]
-    cong(u, out.copy(), tmp, out)
+            tmp2[i, j] = tmp2[i, j] / f1[i, j] if inverse else tmp2[i, j] * f1[i, j]
+    cong(u, tmp2, tmp, out)
 
 
 @njit(cache=True)
-def d2exp(u, f2, h, k, tmp, out):
-    """out <- D^2exp(A)[H, K] = U M U^T, M_ij = sum_m F2_imj (H'_im K'_mj + K'_im H'_mj)."""
+def d2exp(u, f2, h, k, sc, out):
+    """out <- D^2exp(A)[H, K] = U M U^T, M_ij = sum_m F2_imj (H'_im K'_mj + K'_im H'_mj);
+    sc: 4 scratch matrices."""
     n = out.shape[0]
-    hp, kp = np.empty((n, n)), np.empty((n, n))
-    cong(u, h, tmp, hp, t=True)
-    cong(u, k, tmp, kp, t=True)
+    tmp, hp, kp, m = sc[0], sc[1], sc[2], sc[3]
+    cong_t(u, h, tmp, hp)
+    cong_t(u, k, tmp, kp)
     for i in range(n):
         for j in range(n):
             acc = 0.0
-            for m in range(n):
-                acc += f2[i, m, j] * (hp[i, m] * kp[m, j] + kp[i, m] * hp[m, j])
-            out[i, j] = acc
-    cong(u, out.copy(), tmp, out)
+            for q in range(n):
+                acc += f2[i, q, j] * (hp[i, q] * kp[q, j] + kp[i, q] * hp[q, j])
+            m[i, j] = acc
+    cong(u, m, tmp, out)
 
 
 # --- the factor's verbs (SPD's methods of the same names) ---------------------------------------
@@ -168,7 +175,7 @@ def logmap(a, n, x, y, out):
         for i in range(n):
             lq[i, j] = q[i, j] * lj
     m, t, r = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-    mm(lq, q, m, ty=True)
+    mm_nt(lq, q, m)
     cong(g, m, t, r)
     write_sym(r, out, a, n)
 
@@ -211,14 +218,8 @@ def expmap_jvp(a, n, c, w, dc, dw, z, dz, row):
     """z = Exp_C(W) = G e^A G^T, A = G^-1 W G^-T, and dz = G (L e^A + e^A L^T + Dexp(A)[dA])
     G^T along the frames, dA = G^-1 dW G^-T - (L A + A L^T) (``SPD.chart_map_jvp``); fills
     the cache row for ``chart_velocity_jvp``."""
-    g, gi, am, u, lam, f1, _ = views(row, n)
-    buf = np.empty((6, n, n))
-    s = buf[0]
-    t = buf[1]
-    e = buf[2]
-    lo = buf[3]
-    da = buf[4]
-    out = buf[5]
+    g, gi, am, u, lam, f1, _, sc = views(row, n)
+    s, t, e, lo, da, out, t2 = sc[0], sc[1], sc[2], sc[3], sc[4], sc[5], sc[6]
     read_sym(c, a, n, s)
     chol(s, g, gi)
     read_sym(w, a, n, s)
@@ -233,7 +234,7 @@ def expmap_jvp(a, n, c, w, dc, dw, z, dz, row):
     for i in range(n):
         for j in range(n):
             s[i, j] = u[i, j] * math.exp(lam[j])
-    mm(s, u, e, ty=True)
+    mm_nt(s, u, e)
     cong(g, e, t, out)
     write_sym(out, z, a, n)
     for k in range(dc.shape[0]):
@@ -242,7 +243,7 @@ def expmap_jvp(a, n, c, w, dc, dw, z, dz, row):
         cong(gi, s, t, da)
         lsym(lo, am, s)
         da -= s
-        dexp(u, f1, da, t, out)
+        dexp(u, f1, da, t, t2, out)
         lsym(lo, e, s)
         out += s
         cong(g, out, t, s)
@@ -281,19 +282,12 @@ def chart_velocity_jvp(a, n, w, xi, dc, dw, dxi, row):
     dF = G (dY + L Y + Y L^T) G^T, dY = Dexp(A)^-1[dH - D^2exp(A)[dA, Y]],
     dH = G^-1 dxi G^-T - (L H + H L^T) (``SPD.chart_velocity_jvp``); the cache row from
     ``expmap_jvp`` at (C, W)."""
-    g, gi, am, u, _, f1, f2 = views(row, n)
-    buf = np.empty((8, n, n))
-    s = buf[0]
-    t = buf[1]
-    h = buf[2]
-    y = buf[3]
-    lo = buf[4]
-    da = buf[5]
-    rhs = buf[6]
-    out = buf[7]
+    g, gi, am, u, _, f1, f2, sc = views(row, n)
+    s, t, h, y, lo, da, rhs, out = sc[0], sc[1], sc[2], sc[3], sc[4], sc[5], sc[6], sc[7]
+    t2 = sc[8]
     read_sym(xi, a, n, s)
     cong(gi, s, t, h)
-    dexp(u, f1, h, t, y, inverse=True)
+    dexp(u, f1, h, t, t2, y, inverse=True)
     for k in range(dc.shape[0]):
         frame_l(gi, dc, k, a, n, s, t, lo)
         read_sym(dw[k], a, n, s)
@@ -304,9 +298,9 @@ def chart_velocity_jvp(a, n, w, xi, dc, dw, dxi, row):
         cong(gi, s, t, rhs)
         lsym(lo, h, s)
         rhs -= s
-        d2exp(u, f2, da, y, t, s)
+        d2exp(u, f2, da, y, sc[8:], s)
         rhs -= s
-        dexp(u, f1, rhs, t, out, inverse=True)
+        dexp(u, f1, rhs, t, t2, out, inverse=True)
         lsym(lo, y, s)
         out += s
         cong(g, out, t, s)
