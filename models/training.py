@@ -8,143 +8,23 @@ prior (``far_field``), both off by default.  Every setting is a field of ``Train
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import Any, Callable
 
 import torch
 
-from ._checks import Check, boolean, int_in, number_in, one_of, optional
 from .demos import common_goal, data_hash, subsample, validate_demos
 from .evaluate import torch_threads
 from .far_field import far_field_loss, far_field_points
 from .field import kmeans
 from .manifolds import Manifold
 from .rollout_loss import rollout_loss, rollout_windows
-from .rsds import HYPER_SCHEMA, MODEL_KINDS, REAL_HYPER, build_model
+from .rsds import build_model
+from .settings import DTYPES, TrainSettings
 
 __all__ = ["TrainSettings", "train", "validate_demos", "common_goal", "LIBRARY_VERSION"]
 
 LIBRARY_VERSION = "0.1.0"
-_DTYPES = {"float32": torch.float32, "float64": torch.float64}
-
-
-def _setting(default: Any, check: Check, help: str, *, real: bool = False):
-    """A TrainSettings field; ``real``: an int given is stored as a float."""
-    return dataclasses.field(default=default, metadata={"check": check, "help": help,
-                                                        "real": real})
-
-
-def _hyper(name: str, help: str, *, default: Any = "schema", none_means: str | None = None):
-    """A field that is a model hyper-parameter: its range (and default) from HYPER_SCHEMA."""
-    schema_default, check = HYPER_SCHEMA[name]
-    if none_means is not None:
-        check, help = optional(check), f"{help} (None: {none_means})"
-    return _setting(schema_default if default == "schema" else default, check, help,
-                    real=name in REAL_HYPER)
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainSettings:
-    """Every training setting, its default and its range; ValueError names a bad one."""
-
-    method: str = _setting("rsds", one_of(MODEL_KINDS), "model kind: " + ", ".join(MODEL_KINDS))
-    epochs: int = _setting(2000, int_in(1, 100_000), "training epochs (full-batch Adam steps)")
-    lr: float = _setting(1e-3, number_in(0, 1.0), "Adam learning rate", real=True)
-    lr_decay_epoch: int = _setting(1000, int_in(0, 1_000_000),
-                                   "epochs between learning-rate steps (0: none)")
-    lr_decay: float = _setting(0.1, number_in(0, 1.0), "factor of a learning-rate step",
-                               real=True)
-    lr_schedule: str = _setting("step", one_of(("step", "cosine")),
-                                "step: x lr_decay every lr_decay_epoch; cosine: from lr down to "
-                                "lr * lr_decay over the epochs (lr_decay_epoch unused)")
-    seed: int = _setting(0, int_in(0, 2**31 - 1),
-                         "random seed of the initial weights, k-means and the checks")
-    samples_per_demo: int | None = _setting(
-        100, optional(int_in(2, 100_000)),
-        "subsample each demonstration evenly to at most this many samples (None: all)")
-    goal_tol: float | None = _setting(
-        None, optional(number_in(0, 100.0)),
-        "largest distance of a demonstration's end from the common goal "
-        "(None: 2% of the data extent)", real=True)
-    num_threads: int | None = _setting(1, optional(int_in(1, 256)),
-                                       "torch threads while training (None: torch's setting)")
-    check_invertibility: bool = _setting(
-        True, boolean, "refuse a model with a chart step that is not invertible (h Lip >= 1)")
-    dtype: str = _setting("float64", one_of(_DTYPES), "floating-point type of the weights")
-    width: int | None = _hyper("width", "hidden width of the flow's MLP", default=None,
-                               none_means="32, or 16 on manifolds of dimension >= 6")
-    hidden_layers: int = _hyper("hidden_layers", "hidden tanh layers of the flow's MLP")
-    n_charts: int = _hyper("n_charts", "charts of the dynamic chart method")
-    steps_per_chart: int = _hyper("steps_per_chart", "solver steps per chart")
-    solver: str = _hyper("solver", "chart-step solver")
-    layer_lipschitz: float | None = _hyper(
-        "layer_lipschitz", "spectral-norm bound of each MLP layer (None: no bound)")
-    kappa_max: float = _hyper("kappa_max", "bound of the RBF magnitude's exponent")
-    n_centers: int = _hyper("n_centers", "RBF centres of the magnitude (at most the samples)")
-    speed: float | None = _hyper("speed", "far-field speed", default=None,
-                                 none_means="the median demonstrated speed")
-    goal_radius: float | None = _hyper("goal_radius", "radius of the smooth stop at the goal",
-                                       default=None, none_means="5% of the data extent")
-    flow_scale: float | None = _hyper("flow_scale", "size the flow's MLP sees as one unit",
-                                      default=None, none_means="half the data extent")
-    rollout_weight: float = _setting(
-        0.0, number_in(0, 1000.0, open_low=False),
-        "weight of the trajectory loss beside the velocity MSE (0: velocity MSE only)",
-        real=True)
-    rollout_horizon: int = _setting(
-        8, int_in(1, 1000), "samples of a demonstration each trajectory-loss rollout follows")
-    rollout_start: float = _setting(
-        0.5, number_in(0, 0.99, open_low=False),
-        "fraction of the epochs trained on the velocity MSE alone before the trajectory loss "
-        "joins", real=True)
-    far_weight: float = _setting(
-        0.0, number_in(0, 1000.0, open_low=False),
-        "weight of the far-field prior (the field heads for the goal away from the "
-        "demonstrations) beside the velocity MSE (0: off)", real=True)
-    far_radius: float | None = _setting(
-        None, optional(number_in(0, 100.0)),
-        "distance from the demonstrations beyond which the far-field prior acts, fully at "
-        "twice it (None: 5% of the data extent)", real=True)
-
-    def __post_init__(self):
-        if isinstance(self.dtype, torch.dtype):  # torch.float64 is accepted for "float64"
-            object.__setattr__(self, "dtype", str(self.dtype).replace("torch.", ""))
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            reason = f.metadata["check"](value)
-            if reason is not None:
-                raise ValueError(f"setting {f.name} {reason}, got {value!r}")
-            if f.metadata["real"] and value is not None:
-                object.__setattr__(self, f.name, float(value))
-
-    @classmethod
-    def from_dict(cls, d: Any) -> "TrainSettings":
-        """Settings from a map of field names (missing ones take their defaults)."""
-        if not isinstance(d, dict):
-            raise ValueError(f"training settings must be a map, got {type(d).__name__}")
-        _refuse_unknown(d)
-        return cls(**d)
-
-    def to_dict(self) -> dict:
-        """A JSON-able map of every field."""
-        return dataclasses.asdict(self)
-
-    def replace(self, **changes) -> "TrainSettings":
-        _refuse_unknown(changes)
-        return dataclasses.replace(self, **changes)
-
-    @classmethod
-    def fields_help(cls) -> dict[str, str]:
-        """{field name: one-line help} (for command-line help and error messages)."""
-        return {f.name: f.metadata["help"] for f in dataclasses.fields(cls)}
-
-
-def _refuse_unknown(d: dict) -> None:
-    names = {f.name for f in dataclasses.fields(TrainSettings)}
-    unknown = sorted(str(k) for k in d if k not in names)
-    if unknown:
-        raise ValueError(f"unknown training settings {unknown}; valid: {', '.join(sorted(names))}")
 
 
 # --- training ---------------------------------------------------------------------------------
@@ -178,7 +58,7 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
     goal, extent = common_goal(manifold, demos, s.goal_tol)
     digest = data_hash(demos)
     demos = subsample(demos, s.samples_per_demo)
-    dtype = _DTYPES[s.dtype]
+    dtype = DTYPES[s.dtype]
     xs = torch.cat([x for x, _ in demos]).to(dtype)
     vs = torch.cat([v for _, v in demos]).to(dtype)
     g = torch.Generator().manual_seed(s.seed)  # k-means first, then the invertibility probe
@@ -218,6 +98,7 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         "rollout_start": s.rollout_start,
         "far_weight": s.far_weight,
         "far_radius": s.far_radius,
+        "speed_weight": s.speed_weight,
         **parts,
         "train_time_s": round(time.time() - t_start, 3),
         "created_unix": round(time.time(), 3),
@@ -275,18 +156,33 @@ def _stride(horizon: int) -> int:
 _FAR_POINTS = 256
 
 
-def _objective(model, xs, vs, windows, far, rollout_weight: float, far_weight: float):
-    """The training loss: velocity MSE (+ rollout_weight * trajectory loss, + far_weight *
-    far-field prior), and its parts."""
-    velocity = ((model.velocity(xs) - vs) ** 2).mean()
+def _objective(model, xs, vs, windows, far, s: TrainSettings, rollout_weight: float):
+    """The training loss: velocity MSE (+ speed_weight * speed loss, + rollout_weight *
+    trajectory loss, + far_weight * far-field prior), and its parts."""
+    v = model.velocity(xs)
+    velocity = ((v - vs) ** 2).mean()
     loss, parts = velocity, {"velocity_loss_final": velocity.item()}
+    if s.speed_weight > 0:
+        speed = _speed_loss(v, vs)
+        loss, parts["speed_loss_final"] = loss + s.speed_weight * speed, speed.item()
     if windows is not None and rollout_weight > 0:
         trajectory = rollout_loss(model, windows, ROLLOUT_SUBSTEPS)
         loss, parts["rollout_loss_final"] = loss + rollout_weight * trajectory, trajectory.item()
     if far is not None:
         prior = far_field_loss(model, far, model.hyper["speed"])
-        loss, parts["far_loss_final"] = loss + far_weight * prior, prior.item()
+        loss, parts["far_loss_final"] = loss + s.far_weight * prior, prior.item()
     return loss, parts
+
+
+def _speed_loss(v: torch.Tensor, vs: torch.Tensor) -> torch.Tensor:
+    """mean (|v| - |v_demo|)^2, ambient norms as the velocity MSE's.  The velocity MSE alone is
+    minimised over the speed at |v_demo| cos(angle between the two): where the direction is
+    not fitted yet (a W's turns at a short training), the magnitude learns to crawl, and the
+    reproduction falls behind the demonstration (docs/models.md §10).  The speed does not
+    depend on the direction, so this term pulls the magnitude to the demonstrated speed
+    whatever the direction does.  (|v| with a floor under the root: v is 0 at the goal.)"""
+    speed = (v.pow(2).sum(-1) + torch.finfo(v.dtype).tiny).sqrt()
+    return ((speed - vs.norm(dim=-1)) ** 2).mean()
 
 
 def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback):
@@ -307,7 +203,7 @@ def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback
         for epoch in range(s.epochs):
             opt.zero_grad(set_to_none=True)
             weight = s.rollout_weight if epoch >= first_rollout else 0.0
-            loss, parts = _objective(model, xs, vs, windows, far, weight, s.far_weight)
+            loss, parts = _objective(model, xs, vs, windows, far, s, weight)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"training diverged at epoch {epoch} (loss {loss.item()})")
             loss.backward()

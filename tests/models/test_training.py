@@ -7,7 +7,7 @@ import torch
 from pose_helper import R3S3, line_and_turn_demos
 
 from models import RSDS, train
-from models.manifolds import Sphere
+from models.manifolds import Euclidean, Sphere
 
 S2 = Sphere(2)
 FAST = dict(epochs=3, samples_per_demo=10, progress=False, check_invertibility=False)
@@ -112,3 +112,44 @@ def test_flow_scale_defaults_to_half_the_extent_and_survives_the_model_file(demo
     x = demos[1][0][::40]
     assert back.hyper["flow_scale"] == model.hyper["flow_scale"]
     assert torch.equal(back.velocity(x), model.velocity(x))
+
+
+def test_speed_loss_pulls_the_speed_to_the_demonstrated_one(demos):
+    """The speed loss is mean (|v| - |v_demo|)^2, with a zero (not NaN) gradient where v = 0,
+    and training with it leaves the field's speed at the samples closer to the demonstrated
+    speed than the velocity MSE alone does (same seed and epochs)."""
+    from models.training import _speed_loss
+
+    v = torch.tensor([[0.0, 0.0, 0.0], [0.3, 0.4, 0.0]], dtype=torch.float64, requires_grad=True)
+    vd = torch.tensor([[0.1, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    loss = _speed_loss(v, vd)
+    assert loss.item() == pytest.approx((0.1 ** 2 + 0.5 ** 2) / 2, rel=1e-12)
+    loss.backward()
+    assert torch.isfinite(v.grad).all() and torch.equal(v.grad[0], torch.zeros(3,
+                                                                               dtype=v.dtype))
+    # Two demonstrations through the same points with velocities 45 degrees either side of the
+    # path: no field fits both directions, the best is along the path at cos 45 of the speed.
+    # The velocity MSE's optimal speed there is |v| cos 45 = 1 (demonstrated: sqrt 2); with
+    # the speed loss at weight w it is sqrt 2 (cos 45 + w) / (1 + w), 1.35 for w = 5.
+    r2 = Euclidean(2)
+    x = torch.stack([torch.linspace(1.0, 0.0, 30), torch.zeros(30)], -1).double()
+    crossing = []
+    for side in (1.0, -1.0):
+        v = torch.tensor([-1.0, side], dtype=torch.float64).expand(30, 2).clone()
+        v[-1] = 0.0
+        crossing.append((x, v))
+    settings = dict(FAST, epochs=150, lr=1e-2, samples_per_demo=None)
+    probe = x[5:20]
+
+    def speed(model):
+        with torch.no_grad():
+            return model.velocity(probe).norm(dim=-1).median().item()
+
+    plain = train(crossing, r2, **settings)
+    with_speed = train(crossing, r2, speed_weight=5.0, **settings)
+    assert with_speed.metadata["speed_weight"] == 5.0 and "speed_loss_final" in with_speed.metadata
+    assert plain.metadata["speed_weight"] == 0.0 and "speed_loss_final" not in plain.metadata
+    assert speed(plain) == pytest.approx(1.0, abs=0.1)
+    assert speed(with_speed) == pytest.approx(math.sqrt(2) * (math.sqrt(0.5) + 5) / 6, abs=0.1)
+    with pytest.raises(ValueError, match="speed_weight"):
+        train(demos, S2, speed_weight=-1.0, **FAST)
