@@ -15,6 +15,7 @@ Defaults are those of ``skills.study.LasaStudy`` and ``models.TrainSettings`` (t
 from __future__ import annotations
 
 import argparse
+import json
 import dataclasses
 import sys
 from pathlib import Path
@@ -49,6 +50,18 @@ def _radians(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number of radians, got {text!r}") from None
 
 
+def _setting(text: str) -> tuple[str, object]:
+    """NAME=VALUE of ``--set``; VALUE is read as JSON (1, 0.5, true, null, "euler"), else kept
+    as a string; TrainSettings checks the name and the range."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name, json.loads(value)
+    except json.JSONDecodeError:
+        return name, value
+
+
 def _add_study_options(p: argparse.ArgumentParser, *, lasa: bool) -> None:
     p.add_argument("--shapes", nargs="+", default=list(PAPER_SHAPES), metavar="SHAPE",
                    help="shape names, or 'all' for all 30 (default: the paper's seven: "
@@ -69,6 +82,10 @@ def _add_study_options(p: argparse.ArgumentParser, *, lasa: bool) -> None:
     p.add_argument("--lr-decay-epoch", type=int, default=None,
                    help="epoch of the x0.1 learning-rate decay (default: half of --epochs, "
                         "the paper's 1000 of 2000)")
+    p.add_argument("--set", type=_setting, action="append", default=[], metavar="NAME=VALUE",
+                   dest="settings",
+                   help="any other training setting (models.TrainSettings), e.g. --set "
+                        "speed_weight=1; repeatable")
     p.add_argument("--subsample", type=_positive_int, default=DEFAULTS["subsample"],
                    help="keep every k-th of the 1000 samples per demonstration (default "
                         "%(default)s)")
@@ -132,9 +149,15 @@ def parse_args(argv: list[str]) -> tuple[lasa_study.Study, argparse.Namespace]:
     if args.shapes == ["all"]:
         args.shapes = list(benchmark(name).shapes())
     args.shapes = list(dict.fromkeys(args.shapes))
+    own = {"epochs", "lr", "lr_decay_epoch", "samples_per_demo", "method", "seed"}
+    taken = sorted(own.intersection(dict(args.settings)))
+    if taken:
+        parser.study_parsers[args.study].error(
+            f"--set {taken[0]}: set by the study or by its own option, not by --set")
     try:
-        training = TrainSettings(epochs=args.epochs, lr=args.lr,
-                                 lr_decay_epoch=args.lr_decay_epoch, samples_per_demo=None)
+        training = TrainSettings.from_dict({
+            **dict(args.settings), "epochs": args.epochs, "lr": args.lr,
+            "lr_decay_epoch": args.lr_decay_epoch, "samples_per_demo": None})
         study = lasa_study.Study(
             out=args.out, benchmark=name, training=training, shapes=tuple(args.shapes),
             methods=tuple(args.methods), seeds=args.seeds, first_seed=args.first_seed,

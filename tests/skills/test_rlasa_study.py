@@ -39,7 +39,7 @@ def rsds_eval(*argv: str, timeout: float = 400) -> subprocess.CompletedProcess:
 @pytest.mark.parametrize("manifold", ["uq", "spd"])
 def test_eval_rlasa_command_end_to_end(tmp_path, manifold):
     out = tmp_path / "eval"
-    argv = [*TINY, "--methods", *METHODS[manifold]]
+    argv = [*TINY, "--methods", *METHODS[manifold], "--set", "speed_weight=0.5"]
     done = rsds_eval("rlasa", "--manifold", manifold, *argv, "--out", str(out))
     assert done.returncode == 0, done.stderr
     rows = read_rows(out / "results.csv")
@@ -68,6 +68,7 @@ def test_eval_rlasa_command_end_to_end(tmp_path, manifold):
                  f"models/GShape_{kind}_s0.rsds"):
         assert (out / name).stat().st_size > 0, name
     model = load_model(out / f"models/GShape_{kind}_s0.rsds")
+    assert model.metadata["speed_weight"] == 0.5  # --set reaches the training
     skill = load_rlasa("GShape", manifold, subsample=100, unit_goal=True)
     with torch.no_grad():
         v = model.velocity(skill.test_demo[0])
@@ -111,6 +112,14 @@ def test_success_starts_and_the_geodesic_reference():
     (["rlasa", "--manifold", "spd", "--shapes", "GSHape", "--out", "x"],
      "unknown shape(s) GSHape; valid shapes: "),
     (["rlasa", "--manifold", "uq", "--radius", "1", "--out", "x"], "unrecognized arguments"),
+    (["rlasa", "--manifold", "uq", "--set", "speed_weight=-1", "--out", "x"],
+     "setting speed_weight must be a number in [0, 1000], got -1"),
+    (["rlasa", "--manifold", "uq", "--set", "nosuch=1", "--out", "x"],
+     "unknown training settings ['nosuch']"),
+    (["rlasa", "--manifold", "uq", "--set", "epochs=5", "--out", "x"],
+     "--set epochs: set by the study or by its own option"),
+    (["rlasa", "--manifold", "uq", "--set", "speed_weight", "--out", "x"],
+     "expected NAME=VALUE, got 'speed_weight'"),
 ])
 def test_bad_rlasa_arguments_give_a_clear_error(argv, message):
     done = rsds_eval(*argv, timeout=60)
