@@ -15,11 +15,11 @@ Defaults are those of ``skills.study.LasaStudy`` and ``models.TrainSettings`` (t
 from __future__ import annotations
 
 import argparse
-import json
 import dataclasses
 import sys
 from pathlib import Path
 
+from apps._args import key_value
 from models import TrainSettings
 from skills import study as lasa_study
 from skills.benchmarks import benchmark
@@ -50,18 +50,6 @@ def _radians(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number of radians, got {text!r}") from None
 
 
-def _setting(text: str) -> tuple[str, object]:
-    """NAME=VALUE of ``--set``; VALUE is read as JSON (1, 0.5, true, null, "euler"), else kept
-    as a string; TrainSettings checks the name and the range."""
-    name, sep, value = text.partition("=")
-    if not sep or not name:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    try:
-        return name, json.loads(value)
-    except json.JSONDecodeError:
-        return name, value
-
-
 def _add_study_options(p: argparse.ArgumentParser, *, lasa: bool) -> None:
     p.add_argument("--shapes", nargs="+", default=list(PAPER_SHAPES), metavar="SHAPE",
                    help="shape names, or 'all' for all 30 (default: the paper's seven: "
@@ -82,7 +70,7 @@ def _add_study_options(p: argparse.ArgumentParser, *, lasa: bool) -> None:
     p.add_argument("--lr-decay-epoch", type=int, default=None,
                    help="epoch of the x0.1 learning-rate decay (default: half of --epochs, "
                         "the paper's 1000 of 2000)")
-    p.add_argument("--set", type=_setting, action="append", default=[], metavar="NAME=VALUE",
+    p.add_argument("--set", type=key_value, action="append", default=[], metavar="KEY=VALUE",
                    dest="settings",
                    help="any other training setting (models.TrainSettings), e.g. --set "
                         "speed_weight=1; repeatable")

@@ -15,6 +15,7 @@ import json
 import sys
 import time
 
+from apps._args import key_value
 from services.trainer.demofile import DemoFileError, load_demos
 
 
@@ -25,16 +26,6 @@ def lasa_demos(shape: str, *, radius: float, subsample: int) -> tuple[dict, list
     skill = load_shape(shape, radius=radius, subsample=subsample)
     demos = [(x.numpy(), v.numpy()) for x, v in skill.demos]
     return skill.manifold.spec(), demos
-
-
-def _setting(text: str) -> tuple[str, object]:
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=None, help=helps["lr"])
     p.add_argument("--method", default=None, help="model kind: " + " | ".join(MODEL_KINDS))
     p.add_argument("--samples-per-demo", type=int, default=None, help=helps["samples_per_demo"])
-    p.add_argument("--set", dest="settings", action="append", type=_setting, default=[],
+    p.add_argument("--set", dest="settings", action="append", type=key_value, default=[],
                    metavar="KEY=VALUE",
                    help="any trainer setting (below, docs/trainer.md), VALUE as JSON; repeatable")
     p.add_argument("--radius", type=float, default=1.0,

@@ -44,38 +44,14 @@ def symmetrise(m):
 
 
 @njit(cache=True)
-def mm(x, y, out):
-    """out <- x y."""
+def mm(x, y, out, tx=False, ty=False):
+    """out <- op(x) op(y), op the transpose where asked."""
     n = out.shape[0]
     for i in range(n):
         for j in range(n):
             acc = 0.0
             for k in range(n):
-                acc += x[i, k] * y[k, j]
-            out[i, j] = acc
-
-
-@njit(cache=True)
-def mm_tn(x, y, out):
-    """out <- x^T y."""
-    n = out.shape[0]
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += x[k, i] * y[k, j]
-            out[i, j] = acc
-
-
-@njit(cache=True)
-def mm_nt(x, y, out):
-    """out <- x y^T."""
-    n = out.shape[0]
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += x[i, k] * y[j, k]
+                acc += (x[k, i] if tx else x[i, k]) * (y[j, k] if ty else y[k, j])
             out[i, j] = acc
 
 
@@ -83,13 +59,13 @@ def mm_nt(x, y, out):
 def cong(g, s, tmp, out):
     """out <- g s g^T, through tmp."""
     mm(g, s, tmp)
-    mm_nt(tmp, g, out)
+    mm(tmp, g, out, ty=True)
 
 
 @njit(cache=True)
 def cong_t(u, s, tmp, out):
     """out <- u^T s u, through tmp."""
-    mm_tn(u, s, tmp)
+    mm(u, s, tmp, tx=True)
     mm(tmp, u, out)
 
 

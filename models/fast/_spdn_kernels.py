@@ -42,7 +42,7 @@ from ._dense_kernels import (
     exp_dd2,
     frame_l,
     lsym,
-    mm_nt,
+    mm,
     read_sym,
     symmetrise,
     write_sym,
@@ -121,6 +121,17 @@ def d2exp(u, f2, h, k, sc, out):
     cong(u, m, tmp, out)
 
 
+@njit(cache=True)
+def frame_parts(gi, am, dc, dw, k, a, n, s, t, lo, da):
+    """lo <- L = G^-1 dG and da <- dA = G^-1 dW G^-T - (L A + A L^T) along frame row k
+    (``SPD._frame_parts``); s, t scratch."""
+    frame_l(gi, dc, k, a, n, s, t, lo)
+    read_sym(dw[k], a, n, s)
+    cong(gi, s, t, da)
+    lsym(lo, am, s)
+    da -= s
+
+
 # --- the factor's verbs (SPD's methods of the same names) ---------------------------------------
 @njit(cache=True)
 def basis_rows(a, n, row, out):
@@ -149,11 +160,7 @@ def proju(a, n, v):
 def _whitened_eigs(a, n, x, y):
     """(l, U, G) of P = sym(G^-1 Y G^-T), X = G G^T (``SPD.logmap`` / ``dist``)."""
     buf = np.empty((5, n, n))
-    s = buf[0]
-    t = buf[1]
-    g = buf[2]
-    gi = buf[3]
-    p = buf[4]
+    s, t, g, gi, p = buf[0], buf[1], buf[2], buf[3], buf[4]
     read_sym(x, a, n, s)
     chol(s, g, gi)
     read_sym(y, a, n, s)
@@ -175,7 +182,7 @@ def logmap(a, n, x, y, out):
         for i in range(n):
             lq[i, j] = q[i, j] * lj
     m, t, r = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-    mm_nt(lq, q, m)
+    mm(lq, q, m, ty=True)
     cong(g, m, t, r)
     write_sym(r, out, a, n)
 
@@ -234,15 +241,11 @@ def expmap_jvp(a, n, c, w, dc, dw, z, dz, row):
     for i in range(n):
         for j in range(n):
             s[i, j] = u[i, j] * math.exp(lam[j])
-    mm_nt(s, u, e)
+    mm(s, u, e, ty=True)
     cong(g, e, t, out)
     write_sym(out, z, a, n)
     for k in range(dc.shape[0]):
-        frame_l(gi, dc, k, a, n, s, t, lo)
-        read_sym(dw[k], a, n, s)
-        cong(gi, s, t, da)
-        lsym(lo, am, s)
-        da -= s
+        frame_parts(gi, am, dc, dw, k, a, n, s, t, lo, da)
         dexp(u, f1, da, t, t2, out)
         lsym(lo, e, s)
         out += s
@@ -255,13 +258,7 @@ def output_tangent_jvp(a, n, x, v, dx, dv):
     """(v, dv) <- G sym(E) G^T at X = G G^T and G (L S + S L^T + sym(dE)) G^T along the
     frames, S = sym(E), E = v (``SPD.output_tangent_jvp``)."""
     buf = np.empty((7, n, n))
-    s = buf[0]
-    t = buf[1]
-    g = buf[2]
-    gi = buf[3]
-    lo = buf[4]
-    m = buf[5]
-    r = buf[6]
+    s, t, g, gi, lo, m, r = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], buf[6]
     read_sym(x, a, n, s)
     chol(s, g, gi)
     read_sym(v, a, n, m)
@@ -289,11 +286,7 @@ def chart_velocity_jvp(a, n, w, xi, dc, dw, dxi, row):
     cong(gi, s, t, h)
     dexp(u, f1, h, t, t2, y, inverse=True)
     for k in range(dc.shape[0]):
-        frame_l(gi, dc, k, a, n, s, t, lo)
-        read_sym(dw[k], a, n, s)
-        cong(gi, s, t, da)
-        lsym(lo, am, s)
-        da -= s
+        frame_parts(gi, am, dc, dw, k, a, n, s, t, lo, da)
         read_sym(dxi[k], a, n, s)
         cong(gi, s, t, rhs)
         lsym(lo, h, s)
