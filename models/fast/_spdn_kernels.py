@@ -18,13 +18,14 @@ agree to ~1e-13 (``tests/models/test_fast_spd.py``).
 
 Divided differences without cancellation: exp[a, b] = e^((a+b)/2) sinh(d)/d with d = (a-b)/2
 (a series for small d); exp[a, b, c] with a >= b >= c is (exp[a, b] - exp[b, c]) / (a - c)
-when a - c >= ``F2_SERIES_BELOW``, else e^c sum_k h_k(a-c, b-c) / (k+2)!, h_k the complete
-homogeneous polynomial (u^k + u^(k-1) v + ... + v^k), to k = 8 (truncation below 1e-18).
+when a - c >= ``_dense_kernels.F2_SERIES_BELOW``, else e^c sum_k h_k(a-c, b-c) / (k+2)!,
+h_k the complete homogeneous polynomial (u^k + u^(k-1) v + ... + v^k), to k = 8 (truncation
+below 1e-18).
 
 A factor's row of the chart-step cache (``cache_width(n)`` floats): G, G^-1, A, U (n x n each),
-l (n), F1 (n x n), F2 (n^3), then ``SCRATCH`` n x n matrices that the chart step's kernels
-use as temporaries (so that they allocate nothing; Log, dist and the request check, once a
-query, allocate theirs).
+l (n), F1 (n x n), F2 (n^3), then ``SCRATCH`` n x n matrices: the temporaries of Exp and of
+the chart velocity.  What still allocates: ``eigh`` (once a chart step), the output frame
+(once a step) and Log, dist and the request check (once a query).
 """
 
 from __future__ import annotations

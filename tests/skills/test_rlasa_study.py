@@ -119,7 +119,7 @@ def test_success_starts_and_the_geodesic_reference():
     (["rlasa", "--manifold", "uq", "--set", "epochs=5", "--out", "x"],
      "--set epochs: set by the study or by its own option"),
     (["rlasa", "--manifold", "uq", "--set", "speed_weight", "--out", "x"],
-     "expected NAME=VALUE, got 'speed_weight'"),
+     "expected KEY=VALUE, got 'speed_weight'"),
 ])
 def test_bad_rlasa_arguments_give_a_clear_error(argv, message):
     done = rsds_eval(*argv, timeout=60)
