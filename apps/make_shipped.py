@@ -8,9 +8,9 @@ hand guiding in the simulator (apps/teach.py `record_task`) and written as
 ``<task>_demos.npz`` (poses and times, no velocities); they are preprocessed
 (skills/preprocess.py) and nine train the skill, the tenth is held out. With
 ``--from-recordings`` the committed recordings are read instead of taught again, so that a
-retraining changes the model only. The files are
-committed, so a fresh clone serves them without training; this script is how they were made
-(its settings are stored in each model's metadata).
+retraining changes the model only. The files are committed, so a fresh clone serves them
+without training; this script is how they were made (its settings are stored in each model's
+metadata).
 """
 
 from __future__ import annotations
@@ -31,6 +31,11 @@ from skills.teacher import TASKS
 SHIPPED = Path(__file__).resolve().parent.parent / "skills" / "shipped"
 N_DEMOS = 10
 RATE_HZ = 10.0
+# The far-field prior's weight per task (models/far_field.py; docs/results.md, issue 12): the
+# draw's first leg runs 90 degrees away from its goal, and without the prior its field leads
+# starts near the goal back to where the V begins; the grasp approaches from the goal's side,
+# where the prior only costs fidelity.
+FAR_WEIGHT = {"grasp": 0.0, "draw": 0.2}
 
 
 def recordings_for(task: str, args) -> list:
@@ -60,7 +65,8 @@ def make(task: str, args) -> None:
     t1 = time.time()
     model = train(demos[:-1], pose_manifold(), epochs=args.epochs, lr=args.lr,
                   lr_decay_epoch=int(args.epochs * 2 / 3), seed=args.seed,
-                  far_weight=args.far_weight, width=args.width,
+                  far_weight=FAR_WEIGHT[task] if args.far_weight is None else args.far_weight,
+                  width=args.width,
                   validation=demos[-1:], progress=True)
     rate = success_rate(model, n_starts=200, seed=0, radius=0.3)
     model.metadata.update({
@@ -80,9 +86,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--width", type=int, default=None,
                         help="hidden width of the flow's MLP (default: the library's, 16 here)")
-    parser.add_argument("--far-weight", type=float, default=0.0,
-                        help="weight of the far-field prior (models/far_field.py; off: see "
-                             "docs/results.md for what it trades)")
+    parser.add_argument("--far-weight", type=float, default=None,
+                        help="weight of the far-field prior for every task (default: per task, "
+                             f"{FAR_WEIGHT}; docs/results.md says what it trades)")
     parser.add_argument("--from-recordings", action="store_true",
                         help="train on the committed skills/shipped/<task>_demos.npz instead "
                              "of teaching again")
