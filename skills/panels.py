@@ -103,9 +103,12 @@ def write_panels(path: Path, rows: list[dict], load_skill, model_dir: Path, *,
         learned = reproductions(models.load_model(saved), skill) if saved.exists() else None
         _panel(ax, skill, learned, reproductions(geodesic_reference(skill), skill),
                _ratio(rows, shape, method), method)
+    n_seeds = len({r["seed"] for r in rows})
+    over = f"mean DTWD over {n_seeds} seeds" if n_seeds > 1 else "DTWD"
     fig.suptitle(f"{METHOD_LABELS[method]} (blue) against the geodesic field (orange, dashed), "
-                 f"seed {seed}\ndemonstrations grey, the held-out one black; red title: DTWD "
-                 f"above {FIDELITY_TARGET:g} of the geodesic field's", fontsize=7)
+                 f"paths of seed {seed}\ndemonstrations grey, the held-out one black; title: "
+                 f"{over} as a fraction of the geodesic field's, red above "
+                 f"{FIDELITY_TARGET:g}", fontsize=7)
     # fixed margins: tight_layout with equal-aspect panels left a band above the first row
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.02, top=1 - 0.85 / fig.get_figheight(),
                         wspace=0.08, hspace=0.45)
