@@ -25,6 +25,9 @@ from .settings import DTYPES, TrainSettings
 __all__ = ["TrainSettings", "train", "validate_demos", "common_goal", "LIBRARY_VERSION"]
 
 LIBRARY_VERSION = "0.1.0"
+# the settings of the terms beside the velocity MSE, recorded in every model's metadata
+_LOSS_TERM_SETTINGS = ("rollout_weight", "rollout_horizon", "rollout_start", "far_weight",
+                       "far_radius", "speed_weight")
 
 
 # --- training ---------------------------------------------------------------------------------
@@ -93,12 +96,7 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         "data_sha256": digest,
         "loss_history": history,
         "final_loss": history[-1] if history else None,
-        "rollout_weight": s.rollout_weight,
-        "rollout_horizon": s.rollout_horizon,
-        "rollout_start": s.rollout_start,
-        "far_weight": s.far_weight,
-        "far_radius": s.far_radius,
-        "speed_weight": s.speed_weight,
+        **{name: getattr(s, name) for name in _LOSS_TERM_SETTINGS},
         **parts,
         "train_time_s": round(time.time() - t_start, 3),
         "created_unix": round(time.time(), 3),
