@@ -65,16 +65,11 @@ def matrix_size(m):
 
 
 @njit(cache=True)
-def eigen_parts(a_mat, row, n):
-    """Fills the cache row's U, l, F1, F2 from A (``eigh``)."""
-    nn = n * n
-    lam, u = np.linalg.eigh(a_mat)
-    for i in range(n):
-        row[4 * nn + i] = lam[i]
-        for j in range(n):
-            row[3 * nn + i * n + j] = u[i, j]
-    f1 = row[4 * nn + n:5 * nn + n].reshape((n, n))
-    f2 = row[5 * nn + n:5 * nn + n + nn * n].reshape((n, n, n))
+def eigen_parts(am, u, lam, f1, f2):
+    """u, lam <- the eigendecomposition of A (``eigh``); f1, f2 <- exp's divided differences
+    of the eigenvalues (views of the cache row, ``views``)."""
+    n = am.shape[0]
+    lam[:], u[:, :] = np.linalg.eigh(am)
     for i in range(n):
         for j in range(n):
             f1[i, j] = exp_dd1(lam[i], lam[j])
@@ -226,7 +221,7 @@ def expmap_jvp(a, n, c, w, dc, dw, z, dz, row):
     """z = Exp_C(W) = G e^A G^T, A = G^-1 W G^-T, and dz = G (L e^A + e^A L^T + Dexp(A)[dA])
     G^T along the frames, dA = G^-1 dW G^-T - (L A + A L^T) (``SPD.chart_map_jvp``); fills
     the cache row for ``chart_velocity_jvp``."""
-    g, gi, am, u, lam, f1, _, sc = views(row, n)
+    g, gi, am, u, lam, f1, f2, sc = views(row, n)
     s, t, e, lo, da, out, t2 = sc[0], sc[1], sc[2], sc[3], sc[4], sc[5], sc[6]
     read_sym(c, a, n, s)
     chol(s, g, gi)
@@ -234,11 +229,13 @@ def expmap_jvp(a, n, c, w, dc, dw, z, dz, row):
     cong(gi, s, t, am)
     symmetrise(am)
     if not np.isfinite(am).all():  # C off SPD: NaN out, as the torch path
-        row[3 * n * n:] = NAN
+        u[:, :] = NAN
+        f1[:, :] = NAN
+        f2[:, :, :] = NAN
         z[a:a + n * n] = NAN
         dz[:, a:a + n * n] = NAN
         return
-    eigen_parts(am, row, n)
+    eigen_parts(am, u, lam, f1, f2)
     for i in range(n):
         for j in range(n):
             s[i, j] = u[i, j] * math.exp(lam[j])

@@ -55,6 +55,8 @@ def _factors(manifold: Manifold) -> list[Manifold]:
 
 
 def _code(factor: Manifold) -> int:
+    """The kernels' factor type: SPD(2) has closed forms of its own, other SPD(n) the eigh
+    kernels."""
     if type(factor) is SPD and factor.n != 2:
         return SPDN
     return _FACTOR_TYPES[type(factor)]
