@@ -19,15 +19,14 @@ Variants:
     f32s51     float32 at 51 samples
     f32steps4  float32 and 4 steps per chart (bench_training.py's q600)
     f32steps4s51  the same at 51 samples
-    compiled, f32steps4compiled   f64 and f32steps4 with each chart step compiled by
-               ``torch.compile`` (``compiled_chart_steps``: not in the library yet; needs a C++
+    compiled, f32steps4compiled, threads2compiled   f64, f32steps4 and threads2 with each
+               chart step one ``torch.compile``d graph (``compile_steps``; needs a C++
                compiler). Its compile time is in ``to_first_epoch_s`` of the first round
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import platform
@@ -47,52 +46,14 @@ VARIANTS = {
     "f32s51": ({"dtype": "float32"}, 20),
     "f32steps4": ({"dtype": "float32", "steps_per_chart": 4}, 10),
     "f32steps4s51": ({"dtype": "float32", "steps_per_chart": 4}, 20),
-    "compiled": ({}, 10),
-    "f32steps4compiled": ({"dtype": "float32", "steps_per_chart": 4}, 10),
+    "compiled": ({"compile_steps": True}, 10),
+    "f32steps4compiled": ({"dtype": "float32", "steps_per_chart": 4, "compile_steps": True}, 10),
+    "threads2compiled": ({"num_threads": 2, "compile_steps": True}, 10),
 }
 
 
-@contextlib.contextmanager
-def compiled_chart_steps():
-    """Train with every Euler chart step (with its frames, gradients on) run by one
-    ``torch.compile``d graph, t passed as a tensor so that the 32 steps share it. The series
-    of the sphere formulas pick their branch by ``int(small.sum())``, a graph break: here they
-    compute both branches and keep one with ``torch.where`` (the same values)."""
-    import torch
-
-    from models import flow
-    from models.manifolds import _series, sphere
-
-    def select(s, thr, series_fn, closed_fn):
-        small = s < thr
-        s_big = torch.where(small, torch.full_like(s, thr), s)
-        return tuple(torch.where(small, a, b)
-                     for a, b in zip(series_fn(s), closed_fn(s_big), strict=True))
-
-    def dq2_ds(s, sinc, q2):
-        small = s < _series._threshold(s)
-        s_big = torch.where(small, torch.full_like(s, _series._threshold(s)), s)
-        ser = _series._poly(s, (1 / 30, -2 / 840, 3 / 45360, -4 / 3991680, 5 / 518918400))
-        return torch.where(small, ser, -(sinc + 3.0 * q2) / (2.0 * s_big))
-
-    eager = flow.SOLVERS["euler"]
-    graph = torch.compile(eager, dynamic=False)
-
-    def step(m, eta, c, w, t, h, dc, dw, at_centre=False):
-        if dc is None or not torch.is_grad_enabled():
-            return eager(m, eta, c, w, t, h, dc, dw, at_centre)
-        return graph(m, eta, c, w, torch.tensor(t, dtype=c.dtype), h, dc, dw, at_centre)
-
-    saved = (_series._select, sphere.dq2_ds)
-    _series._select, sphere.dq2_ds, flow.SOLVERS["euler"] = select, dq2_ds, step
-    try:
-        yield
-    finally:
-        (_series._select, sphere.dq2_ds), flow.SOLVERS["euler"] = saved, eager
-
-
-def epoch_time(shape: str, overrides: dict, subsample: int, epochs: int,
-               compiled: bool = False) -> tuple[float, float, float]:
+def epoch_time(shape: str, overrides: dict, subsample: int, epochs: int
+               ) -> tuple[float, float, float]:
     """(median wall time between consecutive epochs, time to the end of the first epoch
     (with any compiling), the final loss) of one short training."""
     import models
@@ -103,9 +64,8 @@ def epoch_time(shape: str, overrides: dict, subsample: int, epochs: int,
     settings = models.TrainSettings(epochs=epochs, samples_per_demo=None, seed=0,
                                     **{"num_threads": 1, **overrides})
     start = time.perf_counter()
-    with compiled_chart_steps() if compiled else contextlib.nullcontext():
-        model = models.train(skill.train_demos, skill.manifold, settings, progress=False,
-                             callback=lambda e, loss: stamps.append(time.perf_counter()))
+    model = models.train(skill.train_demos, skill.manifold, settings, progress=False,
+                         callback=lambda e, loss: stamps.append(time.perf_counter()))
     per_epoch = statistics.median(b - a for a, b in zip(stamps[:-1], stamps[1:], strict=True))
     return per_epoch, stamps[0] - start, model.metadata["final_loss"]
 
@@ -126,8 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.rounds):
         for name in args.variants:
             overrides, subsample = VARIANTS[name]
-            t, t0, final[name] = epoch_time(args.shape, overrides, subsample, args.epochs,
-                                            compiled=name.endswith("compiled"))
+            t, t0, final[name] = epoch_time(args.shape, overrides, subsample, args.epochs)
             times[name].append(t)
             first[name].append(round(t0, 2))
     base = statistics.median(times[args.variants[0]])

@@ -27,6 +27,8 @@ All functions are pure and batched: points (N, n), frames (N, k, n).
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 from typing import Callable
 
 import torch
@@ -167,12 +169,63 @@ def get_solver(name: str):
     return SOLVERS[name]
 
 
+# --- compiled chart steps (training) -----------------------------------------------------------
+# Set by ``compiled_steps``: solver name -> its torch.compile'd increment, made on first use.
+# Graphs kept per solver: dynamo's default (8) is two models' worth, and a trainer process trains
+# many (the graphs of one model: with and without a gradient on the chart's centre, times the
+# chart's first step or not).
+RECOMPILE_LIMIT = 64
+_COMPILED: contextvars.ContextVar[dict | None] = contextvars.ContextVar("compiled_steps",
+                                                                         default=None)
+
+
+@contextlib.contextmanager
+def compiled_steps(enabled: bool = True):
+    """Within it, ``integrate`` runs each chart step that carries frames with gradients on (a
+    training epoch's, not serving's nor the inverse's) as one ``torch.compile``d graph with
+    its backward: an epoch is an ambient loop of ~11,000 small tensor ops whose cost is their
+    dispatch, and a graph fuses them (docs/performance.md "Training speed").
+
+    The values are the same as eager's: the graph computes the same ops in the same order, and
+    the series pick their branch by ``torch.where`` instead of by counting (``_series``). t goes
+    in as a 0-d tensor, so that one graph serves every step (a float would be a constant and
+    compile a graph per step); a chart's first step (``at_centre``) is a second graph. Needs
+    the C++ compiler of torch's inductor backend; the first epoch pays the compile (10-20 s,
+    less with inductor's cache warm); each new batch shape, dtype or manifold compiles again
+    (four graphs a model), kept up to ``RECOMPILE_LIMIT`` per solver, beyond which dynamo runs
+    the step eagerly (slower, the same values)."""
+    token = _COMPILED.set({} if enabled else None)
+    try:
+        with torch._dynamo.config.patch(recompile_limit=RECOMPILE_LIMIT) if enabled \
+                else contextlib.nullcontext():
+            yield
+    finally:
+        _COMPILED.reset(token)
+
+
+def _step_function(solver: str, framed: bool):
+    """The increment of ``solver``: compiled inside ``compiled_steps`` for a framed step with
+    gradients on, else eager."""
+    eager = get_solver(solver)
+    graphs = _COMPILED.get()
+    if graphs is None or not framed or not torch.is_grad_enabled():
+        return eager
+    graph = graphs.get(solver)
+    if graph is None:
+        graph = graphs[solver] = torch.compile(eager, dynamic=False)
+
+    def step(m, eta, c, w, t, h, dc, dw, at_centre=False):
+        return graph(m, eta, c, w, torch.tensor(t, dtype=c.dtype), h, dc, dw, at_centre)
+
+    return step
+
+
 # --- psi, its reversed-time approximation, its exact inverse -----------------------------------
 def integrate(m: Manifold, eta: EtaFn, x: torch.Tensor, dx: Tangent = None, *, n_charts: int,
               steps_per_chart: int, solver: str = "euler", reverse: bool = False):
     """psi(x) (or, with reverse=True, the paper's reversed-time approximation of psi^-1) and
     its exact differential along the frame dx (N, k, n) -> (y (N, n), dy (N, k, n) | None)."""
-    inc_fn = get_solver(solver)
+    inc_fn = _step_function(solver, dx is not None)
     total = n_charts * steps_per_chart
     h = (-1.0 if reverse else 1.0) / total
     z, dz = x, dx

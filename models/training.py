@@ -8,6 +8,8 @@ prior (``far_field``), both off by default.  Every setting is a field of ``Train
 
 from __future__ import annotations
 
+import os
+import shutil
 import time
 from typing import Any, Callable
 
@@ -17,6 +19,7 @@ from .demos import common_goal, data_hash, subsample, validate_demos
 from .evaluate import torch_threads
 from .far_field import far_field_loss, far_field_points
 from .field import kmeans
+from .flow import compiled_steps
 from .manifolds import Manifold
 from .rollout_loss import rollout_loss, rollout_windows
 from .rsds import build_model
@@ -51,6 +54,9 @@ def train(demos, manifold: Manifold, settings: TrainSettings | None = None, *,
     settings = settings.replace(**overrides) if overrides else settings
     if not isinstance(manifold, Manifold):
         raise ValueError(f"manifold must be a models.manifolds.Manifold, got {manifold!r}")
+    if settings.compile_steps and not (shutil.which(os.environ.get("CXX") or "g++")):
+        raise ValueError("compile_steps needs a C++ compiler for torch's inductor (g++, or $CXX); "
+                         "install one (apt-get install g++) or train with compile_steps=False")
     with torch_threads(settings.num_threads):
         return _train(demos, manifold, settings, progress, callback, validation)
 
@@ -76,7 +82,8 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         far = far_field_points(manifold, xs, model.attractor.detach(), n=_FAR_POINTS,
                                radius=radius, goal_radius=model.hyper["goal_radius"],
                                generator=g)
-    history, stopped, parts = _fit(model, xs, vs, windows, far, s, progress, callback)
+    with compiled_steps(s.compile_steps):
+        history, stopped, parts = _fit(model, xs, vs, windows, far, s, progress, callback)
     model.eval()
     meta: dict[str, Any] = {
         "method": s.method,
@@ -91,6 +98,7 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         "lr_schedule": s.lr_schedule,
         "seed": s.seed,
         "dtype": s.dtype,
+        "compile_steps": s.compile_steps,
         "n_demos": len(demos),
         "n_train_samples": int(xs.shape[0]),
         "data_sha256": digest,

@@ -32,13 +32,21 @@ def _poly(s: torch.Tensor, coeffs: tuple[float, ...]) -> torch.Tensor:
 
 
 def _select(s, thr, series_fn, closed_fn):
-    """Evaluate only the branch(es) some element needs (most batches need one)."""
+    """Evaluate only the branch(es) some element needs (most batches need one).  Inside a
+    ``torch.compile``d graph (``flow.compiled_steps``) both, and ``torch.where`` keeps one:
+    counting the small elements would break the graph, and the values are the same."""
     small = s < thr
+    if torch.compiler.is_compiling():
+        return _where_select(small, s, thr, series_fn, closed_fn)
     n_small = int(small.sum())
     if n_small == 0:
         return closed_fn(s)
     if n_small == small.numel():
         return series_fn(s)
+    return _where_select(small, s, thr, series_fn, closed_fn)
+
+
+def _where_select(small, s, thr, series_fn, closed_fn):
     s_big = torch.where(small, torch.full_like(s, thr), s)
     pairs = zip(series_fn(s), closed_fn(s_big), strict=True)
     return tuple(torch.where(small, a, b) for a, b in pairs)
@@ -65,7 +73,8 @@ def dq2_ds(s: torch.Tensor, sinc: torch.Tensor, q2: torch.Tensor) -> torch.Tenso
     """d q2 / d(r^2); the other two derivatives are closed: cos' = -sinc/2, sinc' = q2/2."""
     thr = _threshold(s)
     small = s < thr
-    n_small = int(small.sum())
+    # both branches inside a compiled graph (see _select)
+    n_small = -1 if torch.compiler.is_compiling() else int(small.sum())
 
     def ser():
         return _poly(s, (1 / 30, -2 / 840, 3 / 45360, -4 / 3991680, 5 / 518918400))
