@@ -170,13 +170,12 @@ def get_solver(name: str):
 
 
 # --- compiled chart steps (training) -----------------------------------------------------------
-# Set by ``compiled_steps``: solver name -> its torch.compile'd increment, made on first use.
 # Graphs kept per solver: dynamo's default (8) is two models' worth, and a trainer process trains
 # many (the graphs of one model: with and without a gradient on the chart's centre, times the
 # chart's first step or not).
 RECOMPILE_LIMIT = 64
-_COMPILED: contextvars.ContextVar[dict | None] = contextvars.ContextVar("compiled_steps",
-                                                                         default=None)
+_COMPILING = contextvars.ContextVar("compiled_steps", default=False)  # set by compiled_steps
+_GRAPHS: dict = {}  # solver name -> its torch.compile'd increment, made on first use, kept
 
 
 @contextlib.contextmanager
@@ -189,30 +188,29 @@ def compiled_steps(enabled: bool = True):
     The values are the same as eager's: the graph computes the same ops in the same order, and
     the series pick their branch by ``torch.where`` instead of by counting (``_series``). t goes
     in as a 0-d tensor, so that one graph serves every step (a float would be a constant and
-    compile a graph per step); a chart's first step (``at_centre``) is a second graph. Needs
+    compile a graph per step); a chart's first step (``at_centre``) is another graph. Needs
     the C++ compiler of torch's inductor backend; the first epoch pays the compile (10-20 s,
     less with inductor's cache warm); each new batch shape, dtype or manifold compiles again
     (four graphs a model), kept up to ``RECOMPILE_LIMIT`` per solver, beyond which dynamo runs
     the step eagerly (slower, the same values)."""
-    token = _COMPILED.set({} if enabled else None)
+    token = _COMPILING.set(enabled)
     try:
         with torch._dynamo.config.patch(recompile_limit=RECOMPILE_LIMIT) if enabled \
                 else contextlib.nullcontext():
             yield
     finally:
-        _COMPILED.reset(token)
+        _COMPILING.reset(token)
 
 
 def _step_function(solver: str, framed: bool):
     """The increment of ``solver``: compiled inside ``compiled_steps`` for a framed step with
     gradients on, else eager."""
     eager = get_solver(solver)
-    graphs = _COMPILED.get()
-    if graphs is None or not framed or not torch.is_grad_enabled():
+    if not (_COMPILING.get() and framed and torch.is_grad_enabled()):
         return eager
-    graph = graphs.get(solver)
-    if graph is None:
-        graph = graphs[solver] = torch.compile(eager, dynamic=False)
+    graph = _GRAPHS.get(solver)
+    if graph is None:  # one wrapper for the process: its graphs serve every later model
+        graph = _GRAPHS[solver] = torch.compile(eager, dynamic=False)
 
     def step(m, eta, c, w, t, h, dc, dw, at_centre=False):
         return graph(m, eta, c, w, torch.tensor(t, dtype=c.dtype), h, dc, dw, at_centre)
