@@ -189,10 +189,10 @@ def compiled_steps(enabled: bool = True):
     the series pick their branch by ``torch.where`` instead of by counting (``_series``). t goes
     in as a 0-d tensor, so that one graph serves every step (a float would be a constant and
     compile a graph per step); a chart's first step (``at_centre``) is another graph. Needs
-    the C++ compiler of torch's inductor backend; the first epoch pays the compile (10-20 s,
-    less with inductor's cache warm); each new batch shape, dtype or manifold compiles again
-    (four graphs a model), kept up to ``RECOMPILE_LIMIT`` per solver, beyond which dynamo runs
-    the step eagerly (slower, the same values)."""
+    the C++ compiler of torch's inductor backend; a process's first epoch pays the compile
+    (15-30 s, about 5 with inductor's disk cache warm); each new batch shape, dtype or
+    manifold compiles again (four graphs a model), kept up to ``RECOMPILE_LIMIT`` per solver,
+    beyond which dynamo runs the step eagerly (slower, the same values)."""
     token = _COMPILING.set(enabled)
     try:
         with torch._dynamo.config.patch(recompile_limit=RECOMPILE_LIMIT) if enabled \

@@ -59,7 +59,8 @@ class TrainSettings:
     dtype: str = _setting("float64", one_of(DTYPES), "floating-point type of the weights")
     compile_steps: bool = _setting(
         False, boolean, "run each chart step of an epoch as one torch.compile'd graph: the same "
-        "model, epochs about 0.5-0.6x as long, 10-20 s of compiling first (needs g++)")
+        "model, epochs about half as long, 15-30 s of compiling in a process's first training "
+        "(needs g++)")
     width: int | None = _hyper("width", "hidden width of the flow's MLP", default=None,
                                none_means="32, or 16 on manifolds of dimension >= 6")
     hidden_layers: int = _hyper("hidden_layers", "hidden tanh layers of the flow's MLP")
