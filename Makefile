@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint install bench clean down browser
+.PHONY: demo test lint install bench clean down browser compiler
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,7 +26,11 @@ lint: $(STAMP)
 browser:
 	@test -x /usr/bin/chromium || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null)
 
-test: $(STAMP) browser
+# compile_steps (tests/models/test_compiled_steps.py): torch's inductor builds the graphs with g++.
+compiler:
+	@command -v g++ >/dev/null || (apt-get update -qq && apt-get install -y -qq g++ >/dev/null)
+
+test: $(STAMP) browser compiler
 	MPLBACKEND=Agg $(PY) -m pytest
 
 bench: $(STAMP)
