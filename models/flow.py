@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import os
+import shutil
 from typing import Callable
 
 import torch
@@ -200,6 +202,14 @@ def compiled_steps(enabled: bool = True):
             yield
     finally:
         _COMPILING.reset(token)
+
+
+def check_compiler() -> None:
+    """ValueError unless the C++ compiler that ``compiled_steps`` needs is on the PATH (checked
+    before training starts, not at its first epoch)."""
+    if not shutil.which(os.environ.get("CXX") or "g++"):
+        raise ValueError("compile_steps needs a C++ compiler for torch's inductor (g++, or $CXX); "
+                         "install one (apt-get install g++) or train with compile_steps=False")
 
 
 def _step_function(solver: str, framed: bool):

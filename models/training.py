@@ -8,8 +8,6 @@ prior (``far_field``), both off by default.  Every setting is a field of ``Train
 
 from __future__ import annotations
 
-import os
-import shutil
 import time
 from typing import Any, Callable
 
@@ -19,7 +17,7 @@ from .demos import common_goal, data_hash, subsample, validate_demos
 from .evaluate import torch_threads
 from .far_field import far_field_loss, far_field_points
 from .field import kmeans
-from .flow import compiled_steps
+from .flow import check_compiler, compiled_steps
 from .manifolds import Manifold
 from .rollout_loss import rollout_loss, rollout_windows
 from .rsds import build_model
@@ -54,9 +52,8 @@ def train(demos, manifold: Manifold, settings: TrainSettings | None = None, *,
     settings = settings.replace(**overrides) if overrides else settings
     if not isinstance(manifold, Manifold):
         raise ValueError(f"manifold must be a models.manifolds.Manifold, got {manifold!r}")
-    if settings.compile_steps and not (shutil.which(os.environ.get("CXX") or "g++")):
-        raise ValueError("compile_steps needs a C++ compiler for torch's inductor (g++, or $CXX); "
-                         "install one (apt-get install g++) or train with compile_steps=False")
+    if settings.compile_steps:
+        check_compiler()
     with torch_threads(settings.num_threads):
         return _train(demos, manifold, settings, progress, callback, validation)
 

@@ -71,16 +71,10 @@ def cos_sinc_q2(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
 
 def dq2_ds(s: torch.Tensor, sinc: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     """d q2 / d(r^2); the other two derivatives are closed: cos' = -sinc/2, sinc' = q2/2."""
-    thr = _threshold(s)
-    small = s < thr
-    # both branches inside a compiled graph (see _select)
-    n_small = -1 if torch.compiler.is_compiling() else int(small.sum())
+    def series(s):
+        return (_poly(s, (1 / 30, -2 / 840, 3 / 45360, -4 / 3991680, 5 / 518918400)),)
 
-    def ser():
-        return _poly(s, (1 / 30, -2 / 840, 3 / 45360, -4 / 3991680, 5 / 518918400))
+    def closed(s):  # sinc and q2 are given: only s is clamped where the series is taken
+        return (-(sinc + 3.0 * q2) / (2.0 * s),)
 
-    if n_small == small.numel():
-        return ser()
-    s_big = torch.where(small, torch.full_like(s, thr), s) if n_small else s
-    big = -(sinc + 3.0 * q2) / (2.0 * s_big)
-    return big if n_small == 0 else torch.where(small, ser(), big)
+    return _select(s, _threshold(s), series, closed)[0]
