@@ -56,6 +56,11 @@ class TrainSettings:
                                        "torch threads while training (None: torch's setting)")
     check_invertibility: bool = _setting(
         True, boolean, "refuse a model with a chart step that is not invertible (h Lip >= 1)")
+    rollback_factor: float | None = _setting(
+        3.0, optional(number_in(1.0, 1e6)),
+        "an epoch whose loss exceeds this many times the best so far (or is not finite) "
+        "restores the best epoch's weights and optimiser state and halves the learning rate "
+        "(None: off)", real=True)
     dtype: str = _setting("float64", one_of(DTYPES), "floating-point type of the weights")
     compile_steps: bool = _setting(
         False, boolean, "run each chart step of an epoch as one torch.compile'd graph: the same "

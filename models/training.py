@@ -3,11 +3,15 @@
 Velocity regression (paper section 4.1): the mean squared ambient-coordinate error of the
 velocity over all (subsampled) samples, full batch, Adam (lr 1e-3, x0.1 after 1000 of 2000
 epochs by default); optionally joined by a trajectory loss (``rollout_loss``) or a far-field
-prior (``far_field``), both off by default.  Every setting is a field of ``TrainSettings``.
+prior (``far_field``), both off by default.  An epoch whose loss jumps far above the best
+so far goes back to the best epoch (``_Rollback``).  Every setting is a field of
+``TrainSettings``.
 """
 
 from __future__ import annotations
 
+import copy
+import math
 import time
 from typing import Any, Callable
 
@@ -80,7 +84,8 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
                                radius=radius, goal_radius=model.hyper["goal_radius"],
                                generator=g)
     with compiled_steps(s.compile_steps):
-        history, stopped, parts = _fit(model, xs, vs, windows, far, s, progress, callback)
+        history, stopped, parts, rollbacks = _fit(model, xs, vs, windows, far, s, progress,
+                                                  callback)
     model.eval()
     meta: dict[str, Any] = {
         "method": s.method,
@@ -101,6 +106,8 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         "data_sha256": digest,
         "loss_history": history,
         "final_loss": history[-1] if history else None,
+        "rollback_factor": s.rollback_factor,
+        "rollback_epochs": rollbacks,
         **{name: getattr(s, name) for name in _LOSS_TERM_SETTINGS},
         **parts,
         "train_time_s": round(time.time() - t_start, 3),
@@ -192,11 +199,12 @@ def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback
     """Full-batch Adam on the velocity MSE, joined after ``rollout_start`` of the epochs by
     the trajectory loss (``windows``) and from the start by the far-field prior (``far``;
     either None: off): (loss history, stopped early by the callback, the last epoch's loss
-    parts)."""
+    parts, the epochs rolled back)."""
     first_rollout = int(s.rollout_start * s.epochs)
     parts: dict = {}
     opt = torch.optim.Adam(model.parameters(), lr=s.lr)
     sched = _scheduler(opt, s)
+    guard = _Rollback(model, opt, s.rollback_factor) if s.rollback_factor else None
     history: list[float] = []
     bar = None
     if progress:
@@ -206,25 +214,72 @@ def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback
         for epoch in range(s.epochs):
             opt.zero_grad(set_to_none=True)
             weight = s.rollout_weight if epoch >= first_rollout else 0.0
+            if guard is not None and weight and epoch == first_rollout:
+                guard.objective_changed()
             loss, parts = _objective(model, xs, vs, windows, far, s, weight)
-            if not torch.isfinite(loss):
-                raise RuntimeError(f"training diverged at epoch {epoch} (loss {loss.item()})")
-            loss.backward()
-            opt.step()
+            value = loss.item()
+            if guard is None or not guard.rolled_back(epoch, value):
+                if not math.isfinite(value):
+                    raise RuntimeError(f"training diverged at epoch {epoch} (loss {value})")
+                loss.backward()
+                opt.step()
             if sched is not None:
                 sched.step()
-            value = loss.item()
             history.append(value)
             if bar is not None:
                 bar.update(1)
                 if epoch % 10 == 0:
                     bar.set_postfix(loss=f"{value:.3g}")
             if callback is not None and callback(epoch, value) is False:
-                return history, True, parts
+                return history, True, parts, _epochs(guard)
     finally:
         if bar is not None:
             bar.close()
-    return history, False, parts
+    return history, False, parts, _epochs(guard)
+
+
+class _Rollback:
+    """Back to the best epoch when the loss jumps: where an epoch's full-batch loss exceeds
+    ``factor`` times the best so far (or is not finite), the weights and Adam's state of the
+    best epoch are restored and the learning rate halved, and that epoch takes no step.
+
+    Why: at the study's lr 1e-2, Adam now and then leaves a good basin and does not come
+    back; two of the 90 R-LASA S^3 RSDS models ended at 2-10x their shape's usual loss with a
+    held-out DTWD 3-6x as large (docs/models.md section 10, point 9).  A run whose loss never
+    jumps is not touched: its weights are bit for bit those it would have without this."""
+
+    def __init__(self, model, opt, factor: float):
+        self.model, self.opt, self.factor = model, opt, factor
+        self.best = math.inf
+        self.saved = None
+        self.epochs: list[int] = []
+
+    def objective_changed(self) -> None:
+        """The loss changes meaning (the trajectory loss joins): compare with this one on."""
+        self.best = math.inf
+
+    def rolled_back(self, epoch: int, value: float) -> bool:
+        """Check an epoch's loss (of the current weights, before its step): True where the
+        best epoch was restored (the caller then takes no step)."""
+        if value < self.best:
+            self.best = value
+            self.saved = (copy.deepcopy(self.model.state_dict()),
+                          copy.deepcopy(self.opt.state_dict()))
+            return False
+        if (math.isfinite(value) and value <= self.factor * self.best) or self.saved is None:
+            return False
+        lrs = [group["lr"] * 0.5 for group in self.opt.param_groups]
+        self.model.load_state_dict(self.saved[0])
+        # a copy: Adam updates its moments in place, and the saved ones may be needed again
+        self.opt.load_state_dict(copy.deepcopy(self.saved[1]))
+        for group, lr in zip(self.opt.param_groups, lrs, strict=True):
+            group["lr"] = lr
+        self.epochs.append(epoch)
+        return True
+
+
+def _epochs(guard: _Rollback | None) -> list[int]:
+    return [] if guard is None else list(guard.epochs)
 
 
 def _scheduler(opt, s: TrainSettings):

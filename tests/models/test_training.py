@@ -153,3 +153,31 @@ def test_speed_loss_pulls_the_speed_to_the_demonstrated_one(demos):
     assert speed(with_speed) == pytest.approx(math.sqrt(2) * (math.sqrt(0.5) + 5) / 6, abs=0.1)
     with pytest.raises(ValueError, match="speed_weight"):
         train(demos, S2, speed_weight=-1.0, **FAST)
+
+
+def test_rollback_restores_the_best_epoch_and_leaves_a_calm_run_alone(demos):
+    """An epoch whose loss exceeds rollback_factor x the best so far is rolled back: the next
+    epoch's loss is the best one again (its weights restored), no jump is left standing, and
+    the run is the same as without the guard up to the first jump.  A run without a jump is
+    bit for bit the run without the guard."""
+    jumpy = dict(FAST, epochs=15, lr=0.1)  # full-batch Adam at lr 0.1: the loss jumps by 10-40%
+    free = train(demos, S2, rollback_factor=None, **jumpy).metadata
+    guarded = train(demos, S2, rollback_factor=1.1, **jumpy).metadata
+    history, rolled = guarded["loss_history"], guarded["rollback_epochs"]
+    assert rolled and free["rollback_epochs"] == []
+    first = rolled[0]
+    assert history[:first + 1] == free["loss_history"][:first + 1]
+    for e in range(1, len(history)):
+        best = min(history[:e])
+        assert (e in rolled) == (history[e] > 1.1 * best), e
+        if e - 1 in rolled:
+            assert history[e] == best  # the best epoch's weights, evaluated again
+    calm = dict(FAST, epochs=6, lr=1e-2)
+    a = train(demos, S2, rollback_factor=None, **calm)
+    b = train(demos, S2, rollback_factor=3.0, **calm)
+    assert b.metadata["rollback_epochs"] == [] and b.metadata["rollback_factor"] == 3.0
+    assert a.metadata["loss_history"] == b.metadata["loss_history"]
+    sa, sb = a.state_dict(), b.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    with pytest.raises(ValueError, match="rollback_factor"):
+        train(demos, S2, rollback_factor=0.5, **FAST)
