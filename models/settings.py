@@ -62,9 +62,13 @@ class TrainSettings:
         "identity where no data holds it (0: plain Adam)", real=True)
     rollback_factor: float | None = _setting(
         3.0, optional(number_in(1.0, 1e6)),
-        "an epoch whose loss exceeds this many times the best so far (or is not finite) "
-        "restores the best epoch's weights and optimiser state and halves the learning rate "
-        "(None: off)", real=True)
+        "a loss that stays above this many times the best so far for rollback_patience "
+        "epochs (or one that is not finite) restores the best epoch's weights and optimiser "
+        "state and halves the learning rate (None: off)", real=True)
+    rollback_patience: int = _setting(
+        10, int_in(1, 100_000),
+        "epochs in a row above rollback_factor x the best loss before a rollback (a jump "
+        "that comes back sooner is left alone)")
     dtype: str = _setting("float64", one_of(DTYPES), "floating-point type of the weights")
     compile_steps: bool = _setting(
         False, boolean, "run each chart step of an epoch as one torch.compile'd graph: the same "

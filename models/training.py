@@ -3,8 +3,8 @@
 Velocity regression (paper section 4.1): the mean squared ambient-coordinate error of the
 velocity over all (subsampled) samples, full batch, Adam (lr 1e-3, x0.1 after 1000 of 2000
 epochs by default); optionally joined by a trajectory loss (``rollout_loss``) or a far-field
-prior (``far_field``), both off by default.  An epoch whose loss jumps far above the best
-so far goes back to the best epoch (``_Rollback``).  Every setting is a field of
+prior (``far_field``), both off by default.  A loss that stays far above the best so far
+goes back to the best epoch (``_Rollback``).  Every setting is a field of
 ``TrainSettings``.
 """
 
@@ -87,7 +87,25 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         history, stopped, parts, rollbacks = _fit(model, xs, vs, windows, far, s, progress,
                                                   callback)
     model.eval()
-    meta: dict[str, Any] = {
+    meta = _metadata(s, manifold, len(demos), int(xs.shape[0]), digest, history, stopped, parts,
+                     rollbacks, t_start)
+    with torch.no_grad():
+        if validation is not None:
+            val = validate_demos(validation, manifold)
+            vx = torch.cat([x for x, _ in val]).to(dtype)
+            vv = torch.cat([v for _, v in val]).to(dtype)
+            meta["validation_velocity_mse"] = float(((model.velocity(vx) - vv) ** 2).mean())
+        if s.check_invertibility and model.eta is not None:
+            meta["max_step_lipschitz"] = _check_invertible(model, xs, extent, g)
+    model.metadata = meta
+    return model
+
+
+def _metadata(s: TrainSettings, manifold, n_demos: int, n_samples: int, digest: str,
+              history: list[float], stopped: bool, parts: dict, rollbacks: list[int],
+              t_start: float) -> dict[str, Any]:
+    """The training record of ``model.metadata`` (docs/models.md section 5 lists it)."""
+    return {
         "method": s.method,
         # "version" is the skill version, set by the model store
         "library_version": LIBRARY_VERSION,
@@ -102,28 +120,19 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         "seed": s.seed,
         "dtype": s.dtype,
         "compile_steps": s.compile_steps,
-        "n_demos": len(demos),
-        "n_train_samples": int(xs.shape[0]),
+        "n_demos": n_demos,
+        "n_train_samples": n_samples,
         "data_sha256": digest,
         "loss_history": history,
         "final_loss": history[-1] if history else None,
         "rollback_factor": s.rollback_factor,
+        "rollback_patience": s.rollback_patience,
         "rollback_epochs": rollbacks,
         **{name: getattr(s, name) for name in _LOSS_TERM_SETTINGS},
         **parts,
         "train_time_s": round(time.time() - t_start, 3),
         "created_unix": round(time.time(), 3),
     }
-    with torch.no_grad():
-        if validation is not None:
-            val = validate_demos(validation, manifold)
-            vx = torch.cat([x for x, _ in val]).to(dtype)
-            vv = torch.cat([v for _, v in val]).to(dtype)
-            meta["validation_velocity_mse"] = float(((model.velocity(vx) - vv) ** 2).mean())
-        if s.check_invertibility and model.eta is not None:
-            meta["max_step_lipschitz"] = _check_invertible(model, xs, extent, g)
-    model.metadata = meta
-    return model
 
 
 def _initial_model(manifold, goal, extent, xs, vs, s: TrainSettings, g: torch.Generator):
@@ -205,7 +214,8 @@ def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback
     parts: dict = {}
     opt = _optimiser(model, s)
     sched = _scheduler(opt, s)
-    guard = _Rollback(model, opt, s.rollback_factor) if s.rollback_factor else None
+    guard = _Rollback(model, opt, s.rollback_factor, s.rollback_patience) \
+        if s.rollback_factor else None
     history: list[float] = []
     bar = None
     if progress:
@@ -240,34 +250,42 @@ def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback
 
 
 class _Rollback:
-    """Back to the best epoch when the loss jumps: where an epoch's full-batch loss exceeds
-    ``factor`` times the best so far (or is not finite), the weights and Adam's state of the
-    best epoch are restored and the learning rate halved, and that epoch takes no step.
+    """Back to the best epoch when the loss leaves it for good: where an epoch's full-batch
+    loss has been above ``factor`` times the best so far for ``patience`` epochs in a row (or
+    is not finite), the weights and Adam's state of the best epoch are restored and the
+    learning rate halved, and that epoch takes no step.
 
-    Why: at the study's lr 1e-2, Adam now and then leaves a good basin and does not come
-    back; two of the 90 R-LASA S^3 RSDS models ended at 2-10x their shape's usual loss with a
-    held-out DTWD 3-6x as large (docs/models.md section 10, point 9).  A run whose loss never
-    jumps is not touched: its weights are bit for bit those it would have without this."""
+    Why: at the study's lr 1e-2, Adam now and then leaves a good basin and does not come back:
+    of the 180 R-LASA S^3 models, three ended at 2-3x their shape's usual loss (docs/models.md
+    section 10, point 9).  Jumps that come back within a few epochs are common (a jump of 3x
+    or more in 13 of those 180 models), and rolling them back as well changed the held-out
+    error at random, often for the worse: hence the patience.  A run whose loss never stays
+    up is not touched: its weights are bit for bit those it would have without this."""
 
-    def __init__(self, model, opt, factor: float):
-        self.model, self.opt, self.factor = model, opt, factor
+    def __init__(self, model, opt, factor: float, patience: int):
+        self.model, self.opt, self.factor, self.patience = model, opt, factor, patience
         self.best = math.inf
         self.saved = None
+        self.above = 0  # epochs in a row above factor x best
         self.epochs: list[int] = []
 
     def objective_changed(self) -> None:
         """The loss changes meaning (the trajectory loss joins): compare with this one on."""
         self.best = math.inf
+        self.above = 0
 
     def rolled_back(self, epoch: int, value: float) -> bool:
         """Check an epoch's loss (of the current weights, before its step): True where the
         best epoch was restored (the caller then takes no step)."""
         if value < self.best:
             self.best = value
+            self.above = 0
             self.saved = (copy.deepcopy(self.model.state_dict()),
                           copy.deepcopy(self.opt.state_dict()))
             return False
-        if (math.isfinite(value) and value <= self.factor * self.best) or self.saved is None:
+        finite = math.isfinite(value)
+        self.above = self.above + 1 if not finite or value > self.factor * self.best else 0
+        if self.saved is None or (finite and self.above < self.patience):
             return False
         lrs = [group["lr"] * 0.5 for group in self.opt.param_groups]
         self.model.load_state_dict(self.saved[0])
@@ -275,6 +293,7 @@ class _Rollback:
         self.opt.load_state_dict(copy.deepcopy(self.saved[1]))
         for group, lr in zip(self.opt.param_groups, lrs, strict=True):
             group["lr"] = lr
+        self.above = 0
         self.epochs.append(epoch)
         return True
 

@@ -155,29 +155,45 @@ def test_speed_loss_pulls_the_speed_to_the_demonstrated_one(demos):
         train(demos, S2, speed_weight=-1.0, **FAST)
 
 
+def _rollbacks_by_the_rule(history, factor, patience):
+    """The epochs the rollback should take, read from a loss history (docs/models.md section 5):
+    after patience epochs in a row above factor x the best so far (the count restarts there)."""
+    best, above, epochs = math.inf, 0, []
+    for epoch, value in enumerate(history):
+        if value < best:
+            best, above = value, 0
+            continue
+        above = above + 1 if value > factor * best else 0
+        if above >= patience:
+            epochs.append(epoch)
+            above = 0
+    return epochs
+
+
 def test_rollback_restores_the_best_epoch_and_leaves_a_calm_run_alone(demos):
-    """An epoch whose loss exceeds rollback_factor x the best so far is rolled back: the next
-    epoch's loss is the best one again (its weights restored), no jump is left standing, and
-    the run is the same as without the guard up to the first jump.  A run without a jump is
-    bit for bit the run without the guard."""
+    """A loss that stays above rollback_factor x the best for rollback_patience epochs is
+    rolled back: the next epoch's loss is the best one again (its weights restored); a jump
+    that comes back sooner is left alone; up to the first rollback the run is the run without
+    the guard, and a run that never stays up is it bit for bit."""
     jumpy = dict(FAST, epochs=15, lr=0.1)  # full-batch Adam at lr 0.1: the loss jumps by 10-40%
     free = train(demos, S2, rollback_factor=None, **jumpy).metadata
-    guarded = train(demos, S2, rollback_factor=1.1, **jumpy).metadata
+    guarded = train(demos, S2, rollback_factor=1.05, rollback_patience=2, **jumpy).metadata
     history, rolled = guarded["loss_history"], guarded["rollback_epochs"]
     assert rolled and free["rollback_epochs"] == []
-    first = rolled[0]
-    assert history[:first + 1] == free["loss_history"][:first + 1]
-    for e in range(1, len(history)):
-        best = min(history[:e])
-        assert (e in rolled) == (history[e] > 1.1 * best), e
-        if e - 1 in rolled:
-            assert history[e] == best  # the best epoch's weights, evaluated again
+    assert rolled == _rollbacks_by_the_rule(history, 1.05, 2)
+    jumps = [e for e in range(1, len(history)) if history[e] > 1.05 * min(history[:e])]
+    assert set(jumps) - set(rolled), "a jump left alone"  # e.g. one that came back at once
+    assert history[:rolled[0] + 1] == free["loss_history"][:rolled[0] + 1]
+    for e in rolled:
+        if e + 1 < len(history):
+            assert history[e + 1] == min(history[:e + 1])  # the best epoch's weights again
     calm = dict(FAST, epochs=6, lr=1e-2)
     a = train(demos, S2, rollback_factor=None, **calm)
-    b = train(demos, S2, rollback_factor=3.0, **calm)
+    b = train(demos, S2, **calm)  # the default guard
     assert b.metadata["rollback_epochs"] == [] and b.metadata["rollback_factor"] == 3.0
     assert a.metadata["loss_history"] == b.metadata["loss_history"]
     sa, sb = a.state_dict(), b.state_dict()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
-    with pytest.raises(ValueError, match="rollback_factor"):
-        train(demos, S2, rollback_factor=0.5, **FAST)
+    for bad in (dict(rollback_factor=0.5), dict(rollback_patience=0)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            train(demos, S2, **bad, **FAST)
