@@ -56,10 +56,6 @@ class TrainSettings:
                                        "torch threads while training (None: torch's setting)")
     check_invertibility: bool = _setting(
         True, boolean, "refuse a model with a chart step that is not invertible (h Lip >= 1)")
-    weight_decay: float = _setting(
-        0.0, number_in(0, 100.0, open_low=False),
-        "decoupled weight decay (AdamW) of the flow's MLP weights: a pull of psi towards the "
-        "identity where no data holds it (0: plain Adam)", real=True)
     rollback_factor: float | None = _setting(
         3.0, optional(number_in(1.0, 1e6)),
         "a loss that stays above this many times the best so far for rollback_patience "

@@ -116,7 +116,6 @@ def _metadata(s: TrainSettings, manifold, n_demos: int, n_samples: int, digest: 
         "lr": s.lr,
         "lr_decay_epoch": s.lr_decay_epoch,
         "lr_schedule": s.lr_schedule,
-        "weight_decay": s.weight_decay,
         "seed": s.seed,
         "dtype": s.dtype,
         "compile_steps": s.compile_steps,
@@ -212,7 +211,7 @@ def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback
     parts, the epochs rolled back)."""
     first_rollout = int(s.rollout_start * s.epochs)
     parts: dict = {}
-    opt = _optimiser(model, s)
+    opt = torch.optim.Adam(model.parameters(), lr=s.lr)
     sched = _scheduler(opt, s)
     guard = _Rollback(model, opt, s.rollback_factor, s.rollback_patience) \
         if s.rollback_factor else None
@@ -300,18 +299,6 @@ class _Rollback:
 
 def _epochs(guard: _Rollback | None) -> list[int]:
     return [] if guard is None else list(guard.epochs)
-
-
-def _optimiser(model, s: TrainSettings):
-    """Adam; with ``weight_decay``, AdamW decaying the flow's MLP only (the magnitude's RBF
-    weights are not pulled to 0)."""
-    if not s.weight_decay or model.eta is None:
-        return torch.optim.Adam(model.parameters(), lr=s.lr)
-    flow = {id(p) for p in model.eta.parameters()}
-    rest = [p for p in model.parameters() if id(p) not in flow]
-    return torch.optim.AdamW([{"params": list(model.eta.parameters())},
-                              {"params": rest, "weight_decay": 0.0}],
-                             lr=s.lr, weight_decay=s.weight_decay)
 
 
 def _scheduler(opt, s: TrainSettings):
