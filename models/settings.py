@@ -12,6 +12,7 @@ from ._checks import Check, boolean, int_in, number_in, one_of, optional
 from .rsds import HYPER_SCHEMA, MODEL_KINDS, REAL_HYPER
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+MAX_SEED = 2**31 - 1
 
 
 def _setting(default: Any, check: Check, help: str, *, real: bool = False):
@@ -43,7 +44,7 @@ class TrainSettings:
     lr_schedule: str = _setting("step", one_of(("step", "cosine")),
                                 "step: x lr_decay every lr_decay_epoch; cosine: from lr down to "
                                 "lr * lr_decay over the epochs (lr_decay_epoch unused)")
-    seed: int = _setting(0, int_in(0, 2**31 - 1),
+    seed: int = _setting(0, int_in(0, MAX_SEED),
                          "random seed of the initial weights, k-means and the checks")
     samples_per_demo: int | None = _setting(
         100, optional(int_in(2, 100_000)),
@@ -56,6 +57,10 @@ class TrainSettings:
                                        "torch threads while training (None: torch's setting)")
     check_invertibility: bool = _setting(
         True, boolean, "refuse a model with a chart step that is not invertible (h Lip >= 1)")
+    candidates: int = _setting(
+        1, int_in(1, 32),
+        "train this many models from the seeds seed * K ... seed * K + K - 1 and keep the one "
+        "whose rollouts reproduce the training demonstrations best (K times the training time)")
     rollback_factor: float | None = _setting(
         3.0, optional(number_in(1.0, 1e6)),
         "a loss that stays above this many times the best so far for rollback_patience "

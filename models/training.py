@@ -17,6 +17,7 @@ from typing import Any, Callable
 
 import torch
 
+from .candidates import best_of
 from .demos import common_goal, data_hash, subsample, validate_demos
 from .evaluate import torch_threads
 from .far_field import far_field_loss, far_field_points
@@ -46,7 +47,8 @@ def train(demos, manifold: Manifold, settings: TrainSettings | None = None, *,
     settings: a ``TrainSettings`` (default: all defaults); ``**overrides`` replace its fields,
         so ``train(demos, m, epochs=200)`` works.
     validation: optional held-out demos; their velocity MSE goes to the metadata.
-    callback(epoch, loss): called after every epoch; returning False stops training.
+    callback(epoch, loss): called after every epoch; returning False stops training.  With
+        ``candidates`` K > 1 the epochs count on through the K trainings (K * epochs in all).
     """
     if settings is None:
         settings = TrainSettings()
@@ -59,7 +61,15 @@ def train(demos, manifold: Manifold, settings: TrainSettings | None = None, *,
     if settings.compile_steps:
         check_compiler()
     with torch_threads(settings.num_threads):
-        return _train(demos, manifold, settings, progress, callback, validation)
+        if settings.candidates == 1:
+            return _train(demos, manifold, settings, progress, callback, validation)
+        t_start = time.time()
+        seen = subsample(validate_demos(demos, manifold), settings.samples_per_demo)
+        seen = [(x.to(DTYPES[settings.dtype]), v.to(DTYPES[settings.dtype])) for x, v in seen]
+        model = best_of(lambda s, relay: _train(demos, manifold, s, progress, relay, validation),
+                        seen, settings, callback)
+        model.metadata["train_time_s"] = round(time.time() - t_start, 3)
+        return model
 
 
 def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, validation):
@@ -117,6 +127,7 @@ def _metadata(s: TrainSettings, manifold, n_demos: int, n_samples: int, digest: 
         "lr_decay_epoch": s.lr_decay_epoch,
         "lr_schedule": s.lr_schedule,
         "seed": s.seed,
+        "candidates": s.candidates,
         "dtype": s.dtype,
         "compile_steps": s.compile_steps,
         "n_demos": n_demos,

@@ -73,7 +73,7 @@ def run(folder: Path) -> int:
     validation = None
     if settings.get("holdout") and len(demos) > 1:
         demos, validation = demos[:-1], demos[-1:]
-    epochs = training.epochs
+    epochs = training.epochs * training.candidates  # the callback counts on through them
     emit({"event": "started", "epochs": epochs})
     t0 = time.monotonic()
     last = [0.0]

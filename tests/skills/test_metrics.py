@@ -153,11 +153,12 @@ def test_compiled_velocities_of_non_finite_states_are_nan():
 def test_a_compiled_field_that_disagrees_with_the_model_is_not_used(monkeypatch):
     """The study checks the compiled path against the model before using it: a compiled
     field of another model (as kernels that compute another field would be) is refused."""
+    from models import reproduction
     from models.fast import compile_field
     from skills import metrics
 
     models_ = _models()
     model, other = models_["rsds-S3"], models_["projected-S3"]
-    monkeypatch.setattr(metrics, "compile_field", lambda m: compile_field(other))
+    monkeypatch.setattr(reproduction, "compile_field", lambda m: compile_field(other))
     with pytest.warns(RuntimeWarning, match="differs from the model"):
         assert metrics.velocity_function(model) == model.velocity
