@@ -2,12 +2,12 @@
 reproduces its training demonstrations best.
 
 Why: at a short budget the held-out error of a trained model varies by up to 4x from seed to
-seed on the same data, with a training loss that hardly differs (docs/results.md "Candidates").
-The rollouts from the training demonstrations' own starts tell the seeds that went wide from
-the others without looking at any held-out data: on the studies' 3 seeds, keeping the seed
-with the best reproduction of its training demonstrations came within 3-14% of the best of
-the three on held-out data.  Every candidate is a model of its own with the guarantee; the
-choice changes which one is returned, nothing about the field.
+seed on the same data, with a training loss that hardly differs (docs/results.md
+"Candidates").  The rollouts from the training demonstrations' own starts tell the seeds that
+went wide from the others without looking at any held-out data: on the studies' 3 seeds,
+keeping the seed with the best reproduction of its training demonstrations came within 1-14%
+of the best of the three on held-out data.  Every candidate is a model of its own with the
+guarantee; the choice changes which one is returned, nothing about the field.
 """
 
 from __future__ import annotations
