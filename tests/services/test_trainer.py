@@ -39,14 +39,15 @@ def test_a_job_ends_with_a_new_version_served_and_its_velocities(processes, zeno
         reply = client.velocity_with_version("angle", x)
         before, v_before = reply.xdot, reply.model_version
 
-        job = client.train("angle", lasa_demos(), manifold="S2", **QUICK)
+        # two candidates: any training setting passes through the trainer to models.train
+        job = client.train("angle", lasa_demos(), manifold="S2", candidates=2, **QUICK)
         events = list(job)
         version = job.result(timeout=5.0)
         statuses = [e.status for e in events]
         assert statuses[0] == "queued" and statuses[-1] == "succeeded", statuses
         assert "running" in statuses, statuses
         epochs = [e.epoch for e in events if e.status == "running"]
-        assert epochs == sorted(epochs) and max(epochs) == QUICK["epochs"]
+        assert epochs == sorted(epochs) and max(epochs) == 2 * QUICK["epochs"]  # both counted
         assert all(np.isfinite(e.loss) for e in events if e.epoch > 0)
         assert any(e.eta_s is not None and e.eta_s >= 0 for e in events if e.status == "running")
         assert version == 2 and events[-1].model_version == 2
@@ -63,6 +64,7 @@ def test_a_job_ends_with_a_new_version_served_and_its_velocities(processes, zeno
         np.testing.assert_allclose(after, stored.velocity(x).detach().numpy(), atol=VELOCITY_ATOL)
         info = client.info("angle")
         assert info.model_version == 2 and info.metadata["job"] == job.id
+        assert info.metadata["candidates"] == 2 and len(info.metadata["candidate_seeds"]) == 2
         assert info.metadata["success_rate"] >= QUICK["min_success_rate"]
 
 
