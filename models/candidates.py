@@ -12,6 +12,7 @@ guarantee; the choice changes which one is returned, nothing about the field.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 from .reproduction import reproduction_dtwd
@@ -53,13 +54,16 @@ def best_of(train_one: Callable[[TrainSettings, Callable | None], Any], demos,
             continue
         score = reproduction_dtwd(model, demos)
         scores.append(score)
-        if best is None or score < best[1]:
-            best = (model, score)
+        rank = score if math.isfinite(score) else math.inf  # a rollout that failed ranks last
+        if best is None or rank < best[2]:
+            best = (model, score, rank)
         if stopped:
             break
     if best is None:
         raise RuntimeError("no candidate trained: " + "; ".join(errors))
     model = best[0]
+    if stopped:  # the kept candidate may be one that ran to its end
+        model.metadata["stopped_early"] = True
     model.metadata.update(candidates=s.candidates, candidate_seeds=seeds[:len(scores)],
                           candidate_reproduction_dtwd=scores, candidate_errors=errors,
                           reproduction_dtwd=best[1])

@@ -266,7 +266,7 @@ class _Rollback:
     learning rate halved, and that epoch takes no step.
 
     Why: at the study's lr 1e-2, Adam now and then leaves a good basin and does not come back:
-    of the 180 R-LASA S^3 models, three ended at 2-3x their shape's usual loss (docs/models.md
+    of the 180 R-LASA S^3 models, three ended at 2-9x their shape's usual loss (docs/models.md
     section 10, point 9).  Jumps that come back within a few epochs are common (a jump of 3x
     or more in 13 of those 180 models), and rolling them back as well changed the held-out
     error at random, often for the worse: hence the patience.  A run whose loss never stays
