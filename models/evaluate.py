@@ -40,19 +40,24 @@ def torch_threads(n: int | None):
         torch.set_num_threads(old)
 
 
-def rollout(model, x0, dt: float, steps: int, num_threads: int | None = 1) -> torch.Tensor:
-    """Exp-map Euler rollouts: x0 (N, n) -> (steps + 1, N, n).
+def rollout(model, x0, dt: float, steps: int, num_threads: int | None = 1, *,
+            velocity=None, keep_path: bool = True) -> torch.Tensor:
+    """Exp-map Euler rollouts: x0 (N, n) -> (steps + 1, N, n), or only the final states (N, n)
+    without ``keep_path``.
 
     The Exp is that of ``model.rollout_manifold`` (plain addition for the unprojected
-    EuclideanFlow, which is why it leaves a sphere)."""
+    EuclideanFlow, which is why it leaves a sphere).  ``velocity``: the field stepped along,
+    ``model.velocity`` by default (``models.reproduction.rollout`` passes the compiled one)."""
     m = model.rollout_manifold
+    velocity = model.velocity if velocity is None else velocity
     x = torch.as_tensor(x0).to(model.dtype)
     out = [x]
     with torch.no_grad(), torch_threads(num_threads):
         for _ in range(steps):
-            x = m.projx(m.expmap(x, dt * model.velocity(x)))
-            out.append(x)
-    return torch.stack(out)
+            x = m.projx(m.expmap(x, dt * velocity(x)))
+            if keep_path:
+                out.append(x)
+    return torch.stack(out) if keep_path else x
 
 
 def goal_rate(model) -> float:

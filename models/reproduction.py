@@ -21,6 +21,7 @@ import warnings
 import numpy as np
 import torch
 
+from .evaluate import rollout as _euler_rollout
 from .fast import compile_field
 
 _AGREE = 1e-7  # largest difference of the compiled path's velocities from the model's (it is
@@ -64,19 +65,10 @@ def velocity_function(model):
 
 def rollout(model, x0: torch.Tensor, dt: float, steps: int, *,
             keep_path: bool = True) -> torch.Tensor:
-    """``models.rollout`` (x0 (N, n) -> (steps + 1, N, n), Exp of ``model.rollout_manifold``,
-    then projx) with the velocities of ``velocity_function``; only the final states (N, n)
-    without ``keep_path``."""
-    m = model.rollout_manifold
-    velocity = velocity_function(model)
-    x = torch.as_tensor(x0).to(model.dtype)
-    out = [x]
-    with torch.no_grad():
-        for _ in range(steps):
-            x = m.projx(m.expmap(x, dt * velocity(x)))
-            if keep_path:
-                out.append(x)
-    return torch.stack(out) if keep_path else x
+    """``models.rollout`` with the velocities of ``velocity_function`` (and torch's thread
+    setting left as it is)."""
+    return _euler_rollout(model, x0, dt, steps, None, velocity=velocity_function(model),
+                          keep_path=keep_path)
 
 
 def resample(manifold, path: torch.Tensor, length: int) -> torch.Tensor:

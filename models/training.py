@@ -65,7 +65,6 @@ def train(demos, manifold: Manifold, settings: TrainSettings | None = None, *,
             return _train(demos, manifold, settings, progress, callback, validation)
         t_start = time.time()
         seen = subsample(validate_demos(demos, manifold), settings.samples_per_demo)
-        seen = [(x.to(DTYPES[settings.dtype]), v.to(DTYPES[settings.dtype])) for x, v in seen]
         model = best_of(lambda s, relay: _train(demos, manifold, s, progress, relay, validation),
                         seen, settings, callback)
         model.metadata["train_time_s"] = round(time.time() - t_start, 3)
