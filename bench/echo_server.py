@@ -13,6 +13,7 @@ import threading
 import zenoh
 
 from protocol.config import zenoh_config
+from protocol.connect import open_session
 from realtime import priority_from_env, set_realtime_priority
 
 
@@ -23,7 +24,7 @@ def main(key: str) -> int:
     priority = priority_from_env()
     if priority:  # as the skill server does, so that both run alike
         set_realtime_priority(priority)
-    with zenoh.open(zenoh_config(role="service")) as session:
+    with open_session(zenoh_config(role="service")) as session:
         queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(1024))
         channel = queryable.handler
 

@@ -9,6 +9,7 @@ connect, a TLS handshake with the configured CA, a bind) to tell them apart.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import ssl
 
@@ -17,14 +18,36 @@ import zenoh
 from protocol.config import ConfigError, credentials_source, endpoint_variables, endpoints, mode
 
 PROBE_TIMEOUT = 2.0  # s
+# Zenoh's thread pools, as the zenoh-runtime crate reads them from $ZENOH_RUNTIME when a
+# process opens its first session. Its default gives five pools (app, acc, net, rx, tx) threads
+# of their own, and a query wakes a thread of several of them on each side: about 8 context
+# switches per round trip. Every pool handed over to one worker thread halves Zenoh's CPU
+# time per query on both sides and shortens the round trip by about a fifth
+# (docs/performance.md, "Zenoh's threads"). Our callbacks only hand data over, so one thread
+# is enough. Routers keep Zenoh's pools (they forward for a whole host), and a $ZENOH_RUNTIME
+# set by the user wins ('()' restores Zenoh's default).
+RUNTIME_ENV = "ZENOH_RUNTIME"
+ONE_WORKER_RUNTIME = ("(app: (worker_threads: 1), acc: (handover: app), net: (handover: app), "
+                      "rx: (handover: app), tx: (handover: app))")
 
 
 def open_session(conf: zenoh.Config, *, identity: str | None = None) -> zenoh.Session:
-    """``zenoh.open(conf)``, or ConfigError with the diagnosis of why it could not open."""
+    """``zenoh.open(conf)``, or ConfigError with the diagnosis of why it could not open.
+
+    The process's first session of a service or client sets Zenoh's thread pools to
+    ``ONE_WORKER_RUNTIME`` unless ``$ZENOH_RUNTIME`` is set; the variable is only set while the
+    session opens, so that the processes this one starts (a router among them) do not inherit
+    it."""
+    ours = mode(conf) != "router" and RUNTIME_ENV not in os.environ
+    if ours:
+        os.environ[RUNTIME_ENV] = ONE_WORKER_RUNTIME
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
         raise ConfigError(diagnose(conf, identity, str(exc))) from None
+    finally:
+        if ours:
+            del os.environ[RUNTIME_ENV]
 
 
 def diagnose(conf: zenoh.Config, identity: str | None, error: str, *,
