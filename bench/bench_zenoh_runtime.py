@@ -1,12 +1,15 @@
-"""Zenoh's thread pools, side by side: one worker thread (``protocol.connect.ONE_WORKER_RUNTIME``,
-what our services and clients use) against Zenoh's own pools (``ZENOH_RUNTIME='()'``).
+"""The query path's system settings, side by side: Zenoh's thread pools handed over to one
+worker thread (``protocol.connect.ONE_WORKER_RUNTIME``, what our services and clients use)
+against Zenoh's own pools (``ZENOH_RUNTIME='()'``), and one worker with the CPU wake-up latency
+held at 0 us (``realtime.hold_cpu_latency``, part of real-time mode; needs root).
 
-For each runtime, in interleaved rounds, a bare echo queryable and a skill server (separate
-processes on a private port, started with that ``$ZENOH_RUNTIME``) are queried once every 1 ms
-for --seconds by a client process with the same runtime. Prints JSON: per runtime and server the
-medians over rounds of the round trip's p50 and p99 (ms), the client's CPU per query (its whole
-process, Zenoh's threads included), the server's CPU per query and its context switches per
-query (both from /proc over the queries), and the ratios one worker / Zenoh's pools.
+Cases, in interleaved rounds: a bare echo queryable and a skill server (separate processes on a
+private port, started with the case's ``$ZENOH_RUNTIME``) are queried once every 1 ms for
+--seconds by a client process with the same runtime; the latency case holds its request from
+this process for its round only (the request is machine-wide). Prints JSON: per case and server
+the medians over rounds of the round trip's p50 and p99 (ms), the client's CPU per query (its
+whole process, Zenoh's threads included), the server's CPU per query and its context switches
+per query (both from /proc over the queries), and the ratios against Zenoh's pools.
 
     .venv/bin/python bench/bench_zenoh_runtime.py [--seconds 4] [--rounds 3] [--skill grasp]
 """
@@ -25,8 +28,10 @@ from _stack import REPO, cpu_seconds, private_stack
 from bench_zenoh_rtt import ECHO_KEY, paced, summary, wait_echo
 
 from protocol.connect import ONE_WORKER_RUNTIME, RUNTIME_ENV
+from realtime import hold_cpu_latency, release_cpu_latency
 
-RUNTIMES = {"one_worker": ONE_WORKER_RUNTIME, "zenoh_pools": "()"}
+CASES = {"one_worker": (ONE_WORKER_RUNTIME, False), "zenoh_pools": ("()", False),
+         "one_worker_cpu_latency_0": (ONE_WORKER_RUNTIME, True)}  # name: (runtime, hold)
 STATE = [0.4, 0.1, 0.3, 1.0, 0.0, 0.0, 0.0]  # a pose of the shipped grasp skill
 
 
@@ -70,9 +75,11 @@ def client(target: str, skill: str, seconds: float, server_pid: int) -> dict:
     return out
 
 
-def one_round(runtime: str, skill: str, seconds: float) -> dict:
+def one_round(runtime: str, hold: bool, skill: str, seconds: float) -> dict:
     os.environ[RUNTIME_ENV] = runtime  # the servers and the client inherit it
     pids: list[int] = []
+    if hold and not hold_cpu_latency(0):
+        raise SystemExit("the CPU latency case needs root (/dev/cpu_dma_latency)")
     try:
         with private_stack([sys.executable, str(REPO / "bench" / "echo_server.py"), ECHO_KEY],
                            pids=pids) as env:
@@ -88,6 +95,7 @@ def one_round(runtime: str, skill: str, seconds: float) -> dict:
             return out
     finally:
         del os.environ[RUNTIME_ENV]
+        release_cpu_latency()
 
 
 KEYS = ("p50_ms", "p99_ms", "client_cpu_us_per_query", "server_cpu_us_per_query",
@@ -105,19 +113,21 @@ def main(argv=None) -> int:
     if args.client:
         print(json.dumps(client(args.client, args.skill, args.seconds, args.server_pid)))
         return 0
-    rounds = {name: [] for name in RUNTIMES}
+    rounds = {name: [] for name in CASES}
     load = [os.getloadavg()]
     for _ in range(args.rounds):
-        for name, runtime in RUNTIMES.items():
-            rounds[name].append(one_round(runtime, args.skill, args.seconds))
+        for name, (runtime, hold) in CASES.items():
+            rounds[name].append(one_round(runtime, hold, args.skill, args.seconds))
     load.append(os.getloadavg())
+    targets = ("echo", "skill_server")
     result = {name: {target: {k: float(np.median([r[target][k] for r in runs])) for k in KEYS}
-                     for target in ("echo", "skill_server")}
+                     for target in targets}
               for name, runs in rounds.items()}
-    result["one_worker_over_zenoh_pools"] = {
-        target: {k: result["one_worker"][target][k] / result["zenoh_pools"][target][k]
-                 for k in KEYS} for target in ("echo", "skill_server")}
-    for name in RUNTIMES:
+    for name in ("one_worker", "one_worker_cpu_latency_0"):
+        result[f"{name}_over_zenoh_pools"] = {
+            target: {k: result[name][target][k] / result["zenoh_pools"][target][k]
+                     for k in KEYS} for target in targets}
+    for name in CASES:
         result[name]["p50_ratio_skill_server_over_echo"] = (
             result[name]["skill_server"]["p50_ms"] / result[name]["echo"]["p50_ms"])
     result.update(skill=args.skill, seconds_each=args.seconds, rounds=args.rounds,

@@ -15,16 +15,26 @@ same priority (setting it on the worker thread alone recovered only a fraction o
 Linux kernels throttle real-time threads to 95% of each second by default, so a runaway
 loop cannot lock the machine up. It needs root or CAP_SYS_NICE (Docker: ``cap_add: [SYS_NICE]``
 and an ``rtprio`` ulimit); without them it changes nothing and says why.
+
+Real-time mode also holds a CPU wake-up latency request of 0 us (``hold_cpu_latency``): an idle
+CPU then waits in its shallowest state instead of sleeping deeply, as real-time Linux setups
+configure (cyclictest does the same). A 1 kHz loop idles most of each millisecond; woken from a
+deep state its core has lost its caches (in a virtual machine the host has descheduled it),
+and a learned skill's query then took 89-111 us of compute instead of 34 (docs/performance.md,
+"Idle CPUs"). The price: idle cores stay awake, drawing power (in a VM: the host's CPU time).
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import struct
 
 log = logging.getLogger("rsds")
 
 MAX_PRIORITY = 98  # 99 is left to the kernel's own watchdogs
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"  # Linux PM QoS: held open, the request stands
+_cpu_latency_fd: int | None = None
 
 
 def check_priority(priority) -> int:
@@ -66,7 +76,36 @@ def set_realtime_priority(priority: int) -> bool:
         return False
     if priority:
         log.info("running under SCHED_FIFO priority %d", priority)
+        hold_cpu_latency(0)
     return True
+
+
+def hold_cpu_latency(max_us: int = 0) -> bool:
+    """Keep every CPU of the machine out of idle states that take longer than ``max_us`` to
+    leave, until this process exits or calls ``release_cpu_latency`` (module docstring). True
+    if the request is held; without permission (root) or the device it is logged and False."""
+    global _cpu_latency_fd
+    if not isinstance(max_us, int) or isinstance(max_us, bool) or not 0 <= max_us < 2 ** 31:
+        raise ValueError(f"CPU latency must be a non-negative integer (us), got {max_us!r}")
+    release_cpu_latency()
+    try:
+        fd = os.open(CPU_LATENCY_DEVICE, os.O_WRONLY)
+    except OSError as exc:
+        log.warning("CPU wake-up latency not held (%s: %s): idle CPUs may sleep deeply",
+                    CPU_LATENCY_DEVICE, exc.strerror)
+        return False
+    os.write(fd, struct.pack("i", max_us))  # the kernel reads a native s32
+    _cpu_latency_fd = fd
+    log.info("holding CPU wake-up latency at %d us", max_us)
+    return True
+
+
+def release_cpu_latency() -> None:
+    """Drop the request of ``hold_cpu_latency`` (nothing if none is held)."""
+    global _cpu_latency_fd
+    if _cpu_latency_fd is not None:
+        os.close(_cpu_latency_fd)
+        _cpu_latency_fd = None
 
 
 def normal_priority() -> None:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from clients import SkillClient
-from realtime import check_priority, priority_from_env
+from realtime import CPU_LATENCY_DEVICE, check_priority, hold_cpu_latency, priority_from_env
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -63,6 +63,41 @@ def test_fifo_is_set_inherited_by_new_threads_and_undone_by_normal_priority():
     else:  # not permitted here: nothing changed, and it said why
         assert int(now) == int(before) == int(inherited)
         assert "CAP_SYS_NICE" in out.stderr
+
+
+HOLD = """
+import os, struct
+from realtime import (CPU_LATENCY_DEVICE, hold_cpu_latency, release_cpu_latency,
+                      set_realtime_priority)
+def now():
+    fd = os.open(CPU_LATENCY_DEVICE, os.O_RDONLY)
+    try:
+        return struct.unpack("i", os.read(fd, 4))[0]
+    finally:
+        os.close(fd)
+before = now()
+held = hold_cpu_latency(0)
+during = now()
+release_cpu_latency()
+after = now()
+fifo = set_realtime_priority(5)  # real-time mode holds it too
+print(held, before, during, after, fifo, now())
+"""
+
+
+@pytest.mark.skipif(not os.access(CPU_LATENCY_DEVICE, os.R_OK | os.W_OK),
+                    reason="PM QoS device absent or not writable (needs root)")
+def test_cpu_latency_is_held_released_and_part_of_realtime_mode():
+    out = subprocess.run([sys.executable, "-c", HOLD], cwd=REPO, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    held, before, during, after, fifo, in_fifo = out.stdout.split()
+    assert held == "True" and int(during) == 0  # the machine-wide target is ours while held
+    assert int(after) == int(before)  # released: back to what the others ask
+    if fifo == "True":
+        assert int(in_fifo) == 0
+    with pytest.raises(ValueError, match="non-negative integer"):
+        hold_cpu_latency(-1)
 
 
 def test_bad_priority_on_the_command_line_is_refused(zenoh_env):
