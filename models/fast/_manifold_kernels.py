@@ -25,6 +25,7 @@ from numba import njit
 from ..manifolds import sphere
 from . import _spd_kernels as spd
 from . import _spdn_kernels as spdn
+from . import _sphere_kernels as sphere_k
 from ._sphere_kernels import (
     cos_sinc_q2,
     dq2_ds,
@@ -190,6 +191,12 @@ def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
         if ftype[f] == SPDN:
             spdn.expmap_jvp(a, spdn.matrix_size(fsize[f]), c, w, dc, dw, z, dz, cache[f])
             continue
+        if fsize[f] == 4:  # S^3 and S^2: the coordinates in scalars (_sphere_kernels)
+            sphere_k.expmap_jvp_small(a, 4, c, w, dc, dw, z, dz, cache, f)
+            continue
+        if fsize[f] == 3:
+            sphere_k.expmap_jvp_small(a, 3, c, w, dc, dw, z, dz, cache, f)
+            continue
         s = 0.0
         for i in range(a, b):
             s += w[i] * w[i]
@@ -225,6 +232,12 @@ def output_tangent_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
         if ftype[f] == SPDN:
             spdn.output_tangent_jvp(a, spdn.matrix_size(fsize[f]), x, v, dx, dv)
             continue
+        if fsize[f] == 4:
+            sphere_k.output_tangent_jvp_small(a, 4, x, v, dx, dv)
+            continue
+        if fsize[f] == 3:
+            sphere_k.output_tangent_jvp_small(a, 3, x, v, dx, dv)
+            continue
         b = a + fsize[f]
         xv = 0.0
         for i in range(a, b):
@@ -258,6 +271,12 @@ def chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, xi, dc, dw, dxi, cach
             continue
         if ftype[f] == SPDN:
             spdn.chart_velocity_jvp(a, spdn.matrix_size(fsize[f]), w, xi, dc, dw, dxi, cache[f])
+            continue
+        if fsize[f] == 4:
+            sphere_k.chart_velocity_jvp_small(a, 4, c, w, xi, dc, dw, dxi, cache, f)
+            continue
+        if fsize[f] == 3:
+            sphere_k.chart_velocity_jvp_small(a, 3, c, w, xi, dc, dw, dxi, cache, f)
             continue
         b = a + fsize[f]
         s = cache[f, 0]
