@@ -27,8 +27,6 @@ from . import _spd_kernels as spd
 from . import _spdn_kernels as spdn
 from . import _sphere_kernels as sphere_k
 from ._sphere_kernels import (
-    cos_sinc_q2,
-    dq2_ds,
     householder,
     householder_row,
     sphere_cos_sin2,
@@ -172,8 +170,8 @@ def proju_inplace(ftype, fstart, fsize, x, v):
 # --- differentials (manifolds: expmap_jvp / chart_map_jvp, proju_jvp, chart_velocity_jvp) ------
 @njit(cache=True, inline="always")
 def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
-    """z = Exp_c(w) and dz along the frames dc, dw; cache[f] = (s, cos, sinc, q2) on a sphere
-    (``spd.expmap_jvp``'s on SPD(2), ``spdn.expmap_jvp``'s on SPD(n))."""
+    """z = Exp_c(w) and dz along the frames dc, dw; cache[f]: ``sphere_k.expmap_jvp``'s on a
+    sphere (``spd.expmap_jvp``'s on SPD(2), ``spdn.expmap_jvp``'s on SPD(n))."""
     kd = dc.shape[0]
     for f in range(ftype.shape[0]):
         a = fstart[f]
@@ -191,37 +189,13 @@ def expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache):
         if ftype[f] == SPDN:
             spdn.expmap_jvp(a, spdn.matrix_size(fsize[f]), c, w, dc, dw, z, dz, cache[f])
             continue
-        if fsize[f] == 4:  # S^3 and S^2: the coordinates in scalars (_sphere_kernels)
-            sphere_k.expmap_jvp_small(a, 4, c, w, dc, dw, z, dz, cache, f)
-            continue
-        if fsize[f] == 3:
-            sphere_k.expmap_jvp_small(a, 3, c, w, dc, dw, z, dz, cache, f)
-            continue
-        s = 0.0
-        for i in range(a, b):
-            s += w[i] * w[i]
-        cos, sinc, q2 = cos_sinc_q2(s)
-        cache[f, 0] = s
-        cache[f, 1] = cos
-        cache[f, 2] = sinc
-        cache[f, 3] = q2
-        for i in range(a, b):
-            z[i] = cos * c[i] + sinc * w[i]
-        for k in range(kd):
-            ds = 0.0
-            for i in range(a, b):
-                ds += dw[k, i] * w[i]
-            ds = 2.0 * ds
-            for i in range(a, b):
-                radial = -0.5 * sinc * c[i] + 0.5 * q2 * w[i]
-                dz[k, i] = cos * dc[k, i] + (sinc * dw[k, i] + ds * radial)
+        sphere_k.expmap_jvp(a, fsize[f], c, w, dc, dw, z, dz, cache, f)
 
 
 @njit(cache=True, inline="always")
 def output_tangent_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
     """(v, dv) <- (T_x(v), its derivative along the frames dx, dv) (``output_tangent_jvp``:
     proju_x on spheres, the identity on Euclidean factors, G sym(E) G^T on SPD)."""
-    kd = dx.shape[0]
     for f in range(ftype.shape[0]):
         if ftype[f] == EUCLID:
             continue
@@ -232,28 +206,7 @@ def output_tangent_jvp_inplace(ftype, fstart, fsize, x, v, dx, dv):
         if ftype[f] == SPDN:
             spdn.output_tangent_jvp(a, spdn.matrix_size(fsize[f]), x, v, dx, dv)
             continue
-        if fsize[f] == 4:
-            sphere_k.output_tangent_jvp_small(a, 4, x, v, dx, dv)
-            continue
-        if fsize[f] == 3:
-            sphere_k.output_tangent_jvp_small(a, 3, x, v, dx, dv)
-            continue
-        b = a + fsize[f]
-        xv = 0.0
-        for i in range(a, b):
-            xv += x[i] * v[i]
-        for k in range(kd):
-            dxv = 0.0
-            for i in range(a, b):
-                dxv += dx[k, i] * v[i]
-            dvx = 0.0
-            for i in range(a, b):
-                dvx += dv[k, i] * x[i]
-            dxv = dxv + dvx
-            for i in range(a, b):
-                dv[k, i] = (-dxv * x[i] + dv[k, i]) - xv * dx[k, i]
-        for i in range(a, b):
-            v[i] = v[i] - xv * x[i]
+        sphere_k.output_tangent_jvp(a, fsize[f], x, v, dx, dv)
 
 
 @njit(cache=True, inline="always")
@@ -261,7 +214,6 @@ def chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, xi, dc, dw, dxi, cach
     """(xi, dxi) <- F = D Log_c(Exp_c(w))[xi] and its derivative (``Sphere.chart_velocity_jvp``;
     the identity on Euclidean factors; ``SPD.chart_velocity_jvp``).  ``cache`` from
     ``expmap_jvp`` at (c, w)."""
-    kd = dc.shape[0]
     for f in range(ftype.shape[0]):
         if ftype[f] == EUCLID:
             continue
@@ -272,49 +224,4 @@ def chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, xi, dc, dw, dxi, cach
         if ftype[f] == SPDN:
             spdn.chart_velocity_jvp(a, spdn.matrix_size(fsize[f]), w, xi, dc, dw, dxi, cache[f])
             continue
-        if fsize[f] == 4:
-            sphere_k.chart_velocity_jvp_small(a, 4, c, w, xi, dc, dw, dxi, cache, f)
-            continue
-        if fsize[f] == 3:
-            sphere_k.chart_velocity_jvp_small(a, 3, c, w, xi, dc, dw, dxi, cache, f)
-            continue
-        b = a + fsize[f]
-        s = cache[f, 0]
-        cos = cache[f, 1]
-        sinc = cache[f, 2]
-        q2 = cache[f, 3]
-        p = 1.0 / sinc
-        m = s * sinc
-        q = -q2 / sinc
-        xw = 0.0
-        xc = 0.0
-        for i in range(a, b):
-            xw += xi[i] * w[i]
-            xc += xi[i] * c[i]
-        aa = cos * xw - m * xc
-        dq2 = dq2_ds(s, sinc, q2)
-        dcos = -0.5 * sinc
-        dsinc = 0.5 * q2
-        dp = -dsinc / sinc ** 2
-        dm = sinc + s * dsinc
-        dq = -dq2 / sinc + q2 * dsinc / sinc ** 2
-        for k in range(kd):
-            ds = 0.0
-            dxw1 = 0.0
-            dxw2 = 0.0
-            dxc1 = 0.0
-            dxc2 = 0.0
-            for i in range(a, b):
-                ds += dw[k, i] * w[i]
-                dxw1 += dxi[k, i] * w[i]
-                dxw2 += dw[k, i] * xi[i]
-                dxc1 += dxi[k, i] * c[i]
-                dxc2 += dc[k, i] * xi[i]
-            ds = 2.0 * ds
-            da = ds * (dcos * xw - dm * xc) + cos * (dxw1 + dxw2) - m * (dxc1 + dxc2)
-            for i in range(a, b):
-                qwc = q * w[i] + c[i]
-                d = da * qwc + ds * (dp * xi[i] + aa * dq * w[i])
-                dxi[k, i] = d + p * dxi[k, i] + (aa * q) * dw[k, i] + aa * dc[k, i]
-        for i in range(a, b):
-            xi[i] = p * xi[i] + aa * (q * w[i] + c[i])
+        sphere_k.chart_velocity_jvp(a, fsize[f], c, w, xi, dc, dw, dxi, cache, f)

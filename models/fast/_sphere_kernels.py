@@ -79,7 +79,7 @@ def sphere_cos_sin2(x, y, a, m):
 
 
 # --- the chart step's differentials on an S^2 or S^3 factor x[a:a+m], m = 3 or 4 -----------------
-# ``_manifold_kernels`` calls these with m a literal. Each factor's coordinates are held in four
+# The dispatchers below call these with m a literal. Each factor's coordinates are held in four
 # scalars (the fourth 0 on S^2, and never stored), so that they stay in registers across the
 # loop over the frame's directions: written as loops over i, every store into the frame made
 # LLVM reload them (the arrays may alias), and the loops' set-up for a runtime count of 3 or 4
@@ -119,7 +119,7 @@ def _put_row(x, k, a, m, v0, v1, v2, v3):
 
 
 @njit(cache=True, inline="always")
-def expmap_jvp_small(a, m, c, w, dc, dw, z, dz, cache, f):
+def _expmap_jvp_small(a, m, c, w, dc, dw, z, dz, cache, f):
     """z = Exp_c(w) and dz along the frames dc, dw; cache[f] = (s, cos, sinc, q2)."""
     cv = _get(c, a, m)
     wv = _get(w, a, m)
@@ -145,7 +145,7 @@ def expmap_jvp_small(a, m, c, w, dc, dw, z, dz, cache, f):
 
 
 @njit(cache=True, inline="always")
-def output_tangent_jvp_small(a, m, x, v, dx, dv):
+def _output_tangent_jvp_small(a, m, x, v, dx, dv):
     """(v, dv) <- (proju_x(v), its derivative along the frames dx, dv)."""
     xs = _get(x, a, m)
     vs = _get(v, a, m)
@@ -162,9 +162,9 @@ def output_tangent_jvp_small(a, m, x, v, dx, dv):
 
 
 @njit(cache=True, inline="always")
-def chart_velocity_jvp_small(a, m, c, w, xi, dc, dw, dxi, cache, f):
+def _chart_velocity_jvp_small(a, m, c, w, xi, dc, dw, dxi, cache, f):
     """(xi, dxi) <- F = D Log_c(Exp_c(w))[xi] and its derivative (``Sphere.chart_velocity_jvp``);
-    ``cache[f]`` from ``expmap_jvp_small`` at (c, w)."""
+    ``cache[f]`` from ``expmap_jvp`` at (c, w)."""
     s = cache[f, 0]
     cos = cache[f, 1]
     sinc = cache[f, 2]
@@ -205,3 +205,122 @@ def chart_velocity_jvp_small(a, m, c, w, xi, dc, dw, dxi, cache, f):
                  t3 + p * g[3] + aq * e[3] + aa * d[3])
     _put(xi, a, m, p * xv[0] + aa * qwc0, p * xv[1] + aa * qwc1, p * xv[2] + aa * qwc2,
          p * xv[3] + aa * qwc3)
+
+
+@njit(cache=True, inline="always")
+def expmap_jvp(a, m, c, w, dc, dw, z, dz, cache, f):
+    """z = Exp_c(w) and dz along the frames dc, dw on the sphere factor x[a:a+m]; cache[f] =
+    (s, cos, sinc, q2)."""
+    if m == 4:
+        _expmap_jvp_small(a, 4, c, w, dc, dw, z, dz, cache, f)
+    elif m == 3:
+        _expmap_jvp_small(a, 3, c, w, dc, dw, z, dz, cache, f)
+    else:
+        _expmap_jvp_loops(a, m, c, w, dc, dw, z, dz, cache, f)
+
+
+@njit(cache=True, inline="always")
+def output_tangent_jvp(a, m, x, v, dx, dv):
+    """(v, dv) <- (proju_x(v), its derivative along the frames dx, dv) on x[a:a+m]."""
+    if m == 4:
+        _output_tangent_jvp_small(a, 4, x, v, dx, dv)
+    elif m == 3:
+        _output_tangent_jvp_small(a, 3, x, v, dx, dv)
+    else:
+        _output_tangent_jvp_loops(a, m, x, v, dx, dv)
+
+
+@njit(cache=True, inline="always")
+def chart_velocity_jvp(a, m, c, w, xi, dc, dw, dxi, cache, f):
+    """(xi, dxi) <- F = D Log_c(Exp_c(w))[xi] and its derivative on x[a:a+m]."""
+    if m == 4:
+        _chart_velocity_jvp_small(a, 4, c, w, xi, dc, dw, dxi, cache, f)
+    elif m == 3:
+        _chart_velocity_jvp_small(a, 3, c, w, xi, dc, dw, dxi, cache, f)
+    else:
+        _chart_velocity_jvp_loops(a, m, c, w, xi, dc, dw, dxi, cache, f)
+
+
+# --- the same on a sphere of any size, as loops over the coordinates ----------------------------
+@njit(cache=True, inline="always")
+def _expmap_jvp_loops(a, m, c, w, dc, dw, z, dz, cache, f):
+    s = 0.0
+    for i in range(a, a + m):
+        s += w[i] * w[i]
+    cos, sinc, q2 = cos_sinc_q2(s)
+    cache[f, 0] = s
+    cache[f, 1] = cos
+    cache[f, 2] = sinc
+    cache[f, 3] = q2
+    for i in range(a, a + m):
+        z[i] = cos * c[i] + sinc * w[i]
+    for k in range(dc.shape[0]):
+        ds = 0.0
+        for i in range(a, a + m):
+            ds += dw[k, i] * w[i]
+        ds = 2.0 * ds
+        for i in range(a, a + m):
+            radial = -0.5 * sinc * c[i] + 0.5 * q2 * w[i]
+            dz[k, i] = cos * dc[k, i] + (sinc * dw[k, i] + ds * radial)
+
+
+@njit(cache=True, inline="always")
+def _output_tangent_jvp_loops(a, m, x, v, dx, dv):
+    xv = 0.0
+    for i in range(a, a + m):
+        xv += x[i] * v[i]
+    for k in range(dx.shape[0]):
+        dxv = 0.0
+        for i in range(a, a + m):
+            dxv += dx[k, i] * v[i]
+        dvx = 0.0
+        for i in range(a, a + m):
+            dvx += dv[k, i] * x[i]
+        dxv = dxv + dvx
+        for i in range(a, a + m):
+            dv[k, i] = (-dxv * x[i] + dv[k, i]) - xv * dx[k, i]
+    for i in range(a, a + m):
+        v[i] = v[i] - xv * x[i]
+
+
+@njit(cache=True, inline="always")
+def _chart_velocity_jvp_loops(a, m, c, w, xi, dc, dw, dxi, cache, f):
+    s = cache[f, 0]
+    cos = cache[f, 1]
+    sinc = cache[f, 2]
+    q2 = cache[f, 3]
+    p = 1.0 / sinc
+    mm = s * sinc
+    q = -q2 / sinc
+    xw = 0.0
+    xc = 0.0
+    for i in range(a, a + m):
+        xw += xi[i] * w[i]
+        xc += xi[i] * c[i]
+    aa = cos * xw - mm * xc
+    dq2 = dq2_ds(s, sinc, q2)
+    dcos = -0.5 * sinc
+    dsinc = 0.5 * q2
+    dp = -dsinc / sinc ** 2
+    dm = sinc + s * dsinc
+    dq = -dq2 / sinc + q2 * dsinc / sinc ** 2
+    for k in range(dc.shape[0]):
+        ds = 0.0
+        dxw1 = 0.0
+        dxw2 = 0.0
+        dxc1 = 0.0
+        dxc2 = 0.0
+        for i in range(a, a + m):
+            ds += dw[k, i] * w[i]
+            dxw1 += dxi[k, i] * w[i]
+            dxw2 += dw[k, i] * xi[i]
+            dxc1 += dxi[k, i] * c[i]
+            dxc2 += dc[k, i] * xi[i]
+        ds = 2.0 * ds
+        da = ds * (dcos * xw - dm * xc) + cos * (dxw1 + dxw2) - mm * (dxc1 + dxc2)
+        for i in range(a, a + m):
+            qwc = q * w[i] + c[i]
+            d = da * qwc + ds * (dp * xi[i] + aa * dq * w[i])
+            dxi[k, i] = d + p * dxi[k, i] + (aa * q) * dw[k, i] + aa * dc[k, i]
+    for i in range(a, a + m):
+        xi[i] = p * xi[i] + aa * (q * w[i] + c[i])
