@@ -8,8 +8,11 @@ per N: p50 / p99 / max round trip (ms) over every robot's queries, the worst rob
 errors (any exception: timeouts included), missed 1 ms deadlines, queries per second served,
 and where the time goes: the CPU share of the skill server and of all robot processes together
 (/proc), and the cores the machine has. Then the largest N with p99 <= 2 ms and no error.
+With --realtime-priority N the server and every robot run in real-time mode (SCHED_FIFO at N
+and the CPU wake-up latency held: ``realtime``; needs root).
 
     .venv/bin/python bench/bench_robots.py [--seconds 5] [--skill grasp] [--robots 1 2 4 8 16]
+                                           [--realtime-priority N]
 """
 
 from __future__ import annotations
@@ -22,9 +25,10 @@ import sys
 import time
 
 import numpy as np
-from _stack import cpu_seconds, private_stack
+from _stack import cpu_seconds, private_stack, realtime
 
 from clients import SkillClient
+from realtime import priority_from_env, set_realtime_priority
 
 PERIOD = 1e-3  # s
 P99_TARGET_MS = 2.0
@@ -41,6 +45,8 @@ def robot_loop(skill: str, index: int, start_at: float, seconds: float) -> dict:
     rtts = np.full(n, np.nan)
     errors: dict[str, int] = {}
     missed = 0
+    if priority_from_env():  # the benchmark's --realtime-priority, before the session opens
+        set_realtime_priority(priority_from_env())
     with SkillClient(timeout=TIMEOUT) as client:
         client.wait_for(timeout=max(1.0, start_at - time.time()))
         while time.time() < start_at - 0.5:  # warm the path until just before the start
@@ -116,10 +122,13 @@ def main(argv=None) -> int:
     parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     parser.add_argument("--robot", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--start-at", type=float, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                        help="server and robots in real-time mode at SCHED_FIFO N (needs root)")
     args = parser.parse_args(argv)
     if args.robot is not None:  # one robot process, started by the benchmark below
         print(json.dumps(robot_loop(args.skill, args.robot, args.start_at, args.seconds)))
         return 0
+    applied = realtime(args.realtime_priority)  # the server and the robots inherit it
     pids: list[int] = []
     with private_stack(pids=pids), SkillClient(timeout=TIMEOUT) as client:
         client.wait_for(timeout=300)
@@ -127,6 +136,7 @@ def main(argv=None) -> int:
         runs = [run_robots(n, args.skill, args.seconds, pids[0]) for n in args.robots]
     ok = [r["robots"] for r in runs if r["p99_ms"] <= P99_TARGET_MS and r["errors"] == 0]
     print(json.dumps({"skill": args.skill, "seconds": args.seconds, "cores": os.cpu_count(),
+                      "realtime_priority": args.realtime_priority if applied else 0,
                       "load_average": os.getloadavg(), "runs": runs,
                       "largest_n_p99_within_2ms_no_errors": max(ok, default=0)}, indent=2))
     return 0

@@ -1,5 +1,5 @@
-"""Numba kernels of the sphere's scalar series, its tangent basis and, on S^2 and S^3, the chart
-step's differentials, one factor of one state (``models/manifolds/_series.py`` and
+"""Numba kernels of the sphere's scalar series, its tangent basis and the chart step's
+differentials, one factor of one state (``models/manifolds/_series.py`` and
 ``sphere.py``; ``_manifold_kernels`` dispatches to them per factor)."""
 
 from __future__ import annotations
@@ -78,21 +78,22 @@ def sphere_cos_sin2(x, y, a, m):
     return c, s2
 
 
-# --- the chart step's differentials on an S^2 or S^3 factor x[a:a+m], m = 3 or 4 -----------------
-# The dispatchers below call these with m a literal. Each factor's coordinates are held in four
-# scalars (the fourth 0 on S^2, and never stored), so that they stay in registers across the
+# --- the chart step's differentials on an S^3 factor x[a:a+4] (orientations) ---------------------
+# The factor's four coordinates are held in scalars, so that they stay in registers across the
 # loop over the frame's directions: written as loops over i, every store into the frame made
-# LLVM reload them (the arrays may alias), and the loops' set-up for a runtime count of 3 or 4
-# cost more than their arithmetic (an S^3 Exp differential over 6 directions: 80 ns as loops,
-# 26 ns as scalars).  The terms are added in the loops' order, so the values are the same.
+# LLVM reload them (the arrays may alias), and a loop's set-up for a runtime count of 4 cost
+# more than its arithmetic (an S^3 Exp differential over 6 directions: 80 ns as loops, 26 ns
+# as scalars; a pose query 1.15-1.20x faster).  The terms are added in the loops' order, so the
+# values are the same.  S^2 done the same way measured 1.02-1.03x, within the noise, for 40%
+# more compile time: it keeps the loops.
 @njit(cache=True, inline="always")
-def _get(x, a, m):
-    return x[a], x[a + 1], x[a + 2], (x[a + 3] if m == 4 else 0.0)
+def _get(x, a):
+    return x[a], x[a + 1], x[a + 2], x[a + 3]
 
 
 @njit(cache=True, inline="always")
-def _row(x, k, a, m):
-    return x[k, a], x[k, a + 1], x[k, a + 2], (x[k, a + 3] if m == 4 else 0.0)
+def _row(x, k, a):
+    return x[k, a], x[k, a + 1], x[k, a + 2], x[k, a + 3]
 
 
 @njit(cache=True, inline="always")
@@ -101,68 +102,66 @@ def _dot(p, q):
 
 
 @njit(cache=True, inline="always")
-def _put(x, a, m, v0, v1, v2, v3):
+def _put(x, a, v0, v1, v2, v3):
     x[a] = v0
     x[a + 1] = v1
     x[a + 2] = v2
-    if m == 4:
-        x[a + 3] = v3
+    x[a + 3] = v3
 
 
 @njit(cache=True, inline="always")
-def _put_row(x, k, a, m, v0, v1, v2, v3):
+def _put_row(x, k, a, v0, v1, v2, v3):
     x[k, a] = v0
     x[k, a + 1] = v1
     x[k, a + 2] = v2
-    if m == 4:
-        x[k, a + 3] = v3
+    x[k, a + 3] = v3
 
 
 @njit(cache=True, inline="always")
-def _expmap_jvp_small(a, m, c, w, dc, dw, z, dz, cache, f):
+def _expmap_jvp_s3(a, c, w, dc, dw, z, dz, cache, f):
     """z = Exp_c(w) and dz along the frames dc, dw; cache[f] = (s, cos, sinc, q2)."""
-    cv = _get(c, a, m)
-    wv = _get(w, a, m)
+    cv = _get(c, a)
+    wv = _get(w, a)
     s = _dot(wv, wv)
     cos, sinc, q2 = cos_sinc_q2(s)
     cache[f, 0] = s
     cache[f, 1] = cos
     cache[f, 2] = sinc
     cache[f, 3] = q2
-    _put(z, a, m, cos * cv[0] + sinc * wv[0], cos * cv[1] + sinc * wv[1],
+    _put(z, a, cos * cv[0] + sinc * wv[0], cos * cv[1] + sinc * wv[1],
          cos * cv[2] + sinc * wv[2], cos * cv[3] + sinc * wv[3])
     r0 = -0.5 * sinc * cv[0] + 0.5 * q2 * wv[0]
     r1 = -0.5 * sinc * cv[1] + 0.5 * q2 * wv[1]
     r2 = -0.5 * sinc * cv[2] + 0.5 * q2 * wv[2]
     r3 = -0.5 * sinc * cv[3] + 0.5 * q2 * wv[3]
     for k in range(dc.shape[0]):
-        e = _row(dw, k, a, m)
-        d = _row(dc, k, a, m)
+        e = _row(dw, k, a)
+        d = _row(dc, k, a)
         ds = 2.0 * _dot(e, wv)
-        _put_row(dz, k, a, m, cos * d[0] + (sinc * e[0] + ds * r0),
+        _put_row(dz, k, a, cos * d[0] + (sinc * e[0] + ds * r0),
                  cos * d[1] + (sinc * e[1] + ds * r1), cos * d[2] + (sinc * e[2] + ds * r2),
                  cos * d[3] + (sinc * e[3] + ds * r3))
 
 
 @njit(cache=True, inline="always")
-def _output_tangent_jvp_small(a, m, x, v, dx, dv):
+def _output_tangent_jvp_s3(a, x, v, dx, dv):
     """(v, dv) <- (proju_x(v), its derivative along the frames dx, dv)."""
-    xs = _get(x, a, m)
-    vs = _get(v, a, m)
+    xs = _get(x, a)
+    vs = _get(v, a)
     xv = _dot(xs, vs)
     for k in range(dx.shape[0]):
-        e = _row(dx, k, a, m)
-        g = _row(dv, k, a, m)
+        e = _row(dx, k, a)
+        g = _row(dv, k, a)
         dxv = _dot(e, vs) + _dot(g, xs)
-        _put_row(dv, k, a, m, (-dxv * xs[0] + g[0]) - xv * e[0],
+        _put_row(dv, k, a, (-dxv * xs[0] + g[0]) - xv * e[0],
                  (-dxv * xs[1] + g[1]) - xv * e[1], (-dxv * xs[2] + g[2]) - xv * e[2],
                  (-dxv * xs[3] + g[3]) - xv * e[3])
-    _put(v, a, m, vs[0] - xv * xs[0], vs[1] - xv * xs[1], vs[2] - xv * xs[2],
+    _put(v, a, vs[0] - xv * xs[0], vs[1] - xv * xs[1], vs[2] - xv * xs[2],
          vs[3] - xv * xs[3])
 
 
 @njit(cache=True, inline="always")
-def _chart_velocity_jvp_small(a, m, c, w, xi, dc, dw, dxi, cache, f):
+def _chart_velocity_jvp_s3(a, c, w, xi, dc, dw, dxi, cache, f):
     """(xi, dxi) <- F = D Log_c(Exp_c(w))[xi] and its derivative (``Sphere.chart_velocity_jvp``);
     ``cache[f]`` from ``expmap_jvp`` at (c, w)."""
     s = cache[f, 0]
@@ -172,9 +171,9 @@ def _chart_velocity_jvp_small(a, m, c, w, xi, dc, dw, dxi, cache, f):
     p = 1.0 / sinc
     mm = s * sinc
     q = -q2 / sinc
-    cv = _get(c, a, m)
-    wv = _get(w, a, m)
-    xv = _get(xi, a, m)
+    cv = _get(c, a)
+    wv = _get(w, a)
+    xv = _get(xi, a)
     xw = _dot(xv, wv)
     xc = _dot(xv, cv)
     aa = cos * xw - mm * xc
@@ -190,9 +189,9 @@ def _chart_velocity_jvp_small(a, m, c, w, xi, dc, dw, dxi, cache, f):
     qwc3 = q * wv[3] + cv[3]
     aq = aa * q
     for k in range(dc.shape[0]):
-        e = _row(dw, k, a, m)
-        g = _row(dxi, k, a, m)
-        d = _row(dc, k, a, m)
+        e = _row(dw, k, a)
+        g = _row(dxi, k, a)
+        d = _row(dc, k, a)
         ds = 2.0 * _dot(e, wv)
         da = (ds * (dcos * xw - dm * xc) + cos * (_dot(g, wv) + _dot(e, xv))
               - mm * (_dot(g, cv) + _dot(d, xv)))
@@ -200,10 +199,10 @@ def _chart_velocity_jvp_small(a, m, c, w, xi, dc, dw, dxi, cache, f):
         t1 = da * qwc1 + ds * (dp * xv[1] + aa * dq * wv[1])
         t2 = da * qwc2 + ds * (dp * xv[2] + aa * dq * wv[2])
         t3 = da * qwc3 + ds * (dp * xv[3] + aa * dq * wv[3])
-        _put_row(dxi, k, a, m, t0 + p * g[0] + aq * e[0] + aa * d[0],
+        _put_row(dxi, k, a, t0 + p * g[0] + aq * e[0] + aa * d[0],
                  t1 + p * g[1] + aq * e[1] + aa * d[1], t2 + p * g[2] + aq * e[2] + aa * d[2],
                  t3 + p * g[3] + aq * e[3] + aa * d[3])
-    _put(xi, a, m, p * xv[0] + aa * qwc0, p * xv[1] + aa * qwc1, p * xv[2] + aa * qwc2,
+    _put(xi, a, p * xv[0] + aa * qwc0, p * xv[1] + aa * qwc1, p * xv[2] + aa * qwc2,
          p * xv[3] + aa * qwc3)
 
 
@@ -212,9 +211,7 @@ def expmap_jvp(a, m, c, w, dc, dw, z, dz, cache, f):
     """z = Exp_c(w) and dz along the frames dc, dw on the sphere factor x[a:a+m]; cache[f] =
     (s, cos, sinc, q2)."""
     if m == 4:
-        _expmap_jvp_small(a, 4, c, w, dc, dw, z, dz, cache, f)
-    elif m == 3:
-        _expmap_jvp_small(a, 3, c, w, dc, dw, z, dz, cache, f)
+        _expmap_jvp_s3(a, c, w, dc, dw, z, dz, cache, f)
     else:
         _expmap_jvp_loops(a, m, c, w, dc, dw, z, dz, cache, f)
 
@@ -223,9 +220,7 @@ def expmap_jvp(a, m, c, w, dc, dw, z, dz, cache, f):
 def output_tangent_jvp(a, m, x, v, dx, dv):
     """(v, dv) <- (proju_x(v), its derivative along the frames dx, dv) on x[a:a+m]."""
     if m == 4:
-        _output_tangent_jvp_small(a, 4, x, v, dx, dv)
-    elif m == 3:
-        _output_tangent_jvp_small(a, 3, x, v, dx, dv)
+        _output_tangent_jvp_s3(a, x, v, dx, dv)
     else:
         _output_tangent_jvp_loops(a, m, x, v, dx, dv)
 
@@ -234,9 +229,7 @@ def output_tangent_jvp(a, m, x, v, dx, dv):
 def chart_velocity_jvp(a, m, c, w, xi, dc, dw, dxi, cache, f):
     """(xi, dxi) <- F = D Log_c(Exp_c(w))[xi] and its derivative on x[a:a+m]."""
     if m == 4:
-        _chart_velocity_jvp_small(a, 4, c, w, xi, dc, dw, dxi, cache, f)
-    elif m == 3:
-        _chart_velocity_jvp_small(a, 3, c, w, xi, dc, dw, dxi, cache, f)
+        _chart_velocity_jvp_s3(a, c, w, xi, dc, dw, dxi, cache, f)
     else:
         _chart_velocity_jvp_loops(a, m, c, w, xi, dc, dw, dxi, cache, f)
 
