@@ -20,12 +20,12 @@ from protocol.config import ConfigError, credentials_source, endpoint_variables,
 PROBE_TIMEOUT = 2.0  # s
 # Zenoh's thread pools, as the zenoh-runtime crate reads them from $ZENOH_RUNTIME when a
 # process opens its first session. Its default gives five pools (app, acc, net, rx, tx) threads
-# of their own, and a query wakes a thread of several of them on each side: about 8 context
-# switches per round trip. Every pool handed over to one worker thread halves Zenoh's CPU
-# time per query on both sides and shortens the round trip by about a fifth
-# (docs/performance.md, "Zenoh's threads"). Our callbacks only hand data over, so one thread
-# is enough. Routers keep Zenoh's pools (they forward for a whole host), and a $ZENOH_RUNTIME
-# set by the user wins ('()' restores Zenoh's default).
+# of their own, and a query wakes threads of several of them on each side: a bare echo server
+# made 10 context switches per query. Every pool handed over to one worker thread halves those
+# and Zenoh's CPU time per query, and takes about a fifth off the round trip
+# (docs/performance.md, "Zenoh's threads and idle CPUs"). Our callbacks only hand data over, so
+# one thread is enough. Routers keep Zenoh's pools (they forward for a whole host), and a
+# $ZENOH_RUNTIME set by the user wins ('()' restores Zenoh's default).
 RUNTIME_ENV = "ZENOH_RUNTIME"
 ONE_WORKER_RUNTIME = ("(app: (worker_threads: 1), acc: (handover: app), net: (handover: app), "
                       "rx: (handover: app), tx: (handover: app))")

@@ -61,7 +61,9 @@ def priority_from_env(default: int = 0) -> int:
 def set_realtime_priority(priority: int) -> bool:
     """Run the calling thread (and the threads it creates from now on) under SCHED_FIFO at
     ``priority`` (1-98); 0 returns it to normal scheduling. True if the kernel accepted it; a
-    refusal (no permission, not Linux) is logged and leaves the scheduling as it was."""
+    refusal (no permission, not Linux) is logged and leaves the scheduling as it was. An
+    accepted priority above 0 also holds the CPU wake-up latency at 0 us (``hold_cpu_latency``,
+    for the whole process and the machine)."""
     priority = check_priority(priority)
     if not hasattr(os, "sched_setscheduler"):
         log.warning("real-time priority %d not set: this platform has no sched_setscheduler",
