@@ -87,6 +87,20 @@ def sphere_cos_sin2(x, y, a, m):
 # values are the same.  S^2 done the same way measured 1.02-1.03x, within the noise, for 40%
 # more compile time: it keeps the loops.
 @njit(cache=True, inline="always")
+def _chart_velocity_terms(cache, f):
+    """The scalars of the chart velocity at s = |w|^2, from ``expmap_jvp``'s cache[f], and their
+    derivatives in s: (cos, p = 1/sinc, m = s sinc, q = -q2/sinc, dcos, dp, dm, dq)."""
+    s = cache[f, 0]
+    cos = cache[f, 1]
+    sinc = cache[f, 2]
+    q2 = cache[f, 3]
+    dsinc = 0.5 * q2
+    dq = -dq2_ds(s, sinc, q2) / sinc + q2 * dsinc / sinc ** 2
+    return (cos, 1.0 / sinc, s * sinc, -q2 / sinc, -0.5 * sinc, -dsinc / sinc ** 2,
+            sinc + s * dsinc, dq)
+
+
+@njit(cache=True, inline="always")
 def _get(x, a):
     return x[a], x[a + 1], x[a + 2], x[a + 3]
 
@@ -164,25 +178,13 @@ def _output_tangent_jvp_s3(a, x, v, dx, dv):
 def _chart_velocity_jvp_s3(a, c, w, xi, dc, dw, dxi, cache, f):
     """(xi, dxi) <- F = D Log_c(Exp_c(w))[xi] and its derivative (``Sphere.chart_velocity_jvp``);
     ``cache[f]`` from ``expmap_jvp`` at (c, w)."""
-    s = cache[f, 0]
-    cos = cache[f, 1]
-    sinc = cache[f, 2]
-    q2 = cache[f, 3]
-    p = 1.0 / sinc
-    mm = s * sinc
-    q = -q2 / sinc
+    cos, p, mm, q, dcos, dp, dm, dq = _chart_velocity_terms(cache, f)
     cv = _get(c, a)
     wv = _get(w, a)
     xv = _get(xi, a)
     xw = _dot(xv, wv)
     xc = _dot(xv, cv)
     aa = cos * xw - mm * xc
-    dq2 = dq2_ds(s, sinc, q2)
-    dcos = -0.5 * sinc
-    dsinc = 0.5 * q2
-    dp = -dsinc / sinc ** 2
-    dm = sinc + s * dsinc
-    dq = -dq2 / sinc + q2 * dsinc / sinc ** 2
     qwc0 = q * wv[0] + cv[0]
     qwc1 = q * wv[1] + cv[1]
     qwc2 = q * wv[2] + cv[2]
@@ -278,25 +280,13 @@ def _output_tangent_jvp_loops(a, m, x, v, dx, dv):
 
 @njit(cache=True, inline="always")
 def _chart_velocity_jvp_loops(a, m, c, w, xi, dc, dw, dxi, cache, f):
-    s = cache[f, 0]
-    cos = cache[f, 1]
-    sinc = cache[f, 2]
-    q2 = cache[f, 3]
-    p = 1.0 / sinc
-    mm = s * sinc
-    q = -q2 / sinc
+    cos, p, mm, q, dcos, dp, dm, dq = _chart_velocity_terms(cache, f)
     xw = 0.0
     xc = 0.0
     for i in range(a, a + m):
         xw += xi[i] * w[i]
         xc += xi[i] * c[i]
     aa = cos * xw - mm * xc
-    dq2 = dq2_ds(s, sinc, q2)
-    dcos = -0.5 * sinc
-    dsinc = 0.5 * q2
-    dp = -dsinc / sinc ** 2
-    dm = sinc + s * dsinc
-    dq = -dq2 / sinc + q2 * dsinc / sinc ** 2
     for k in range(dc.shape[0]):
         ds = 0.0
         dxw1 = 0.0
