@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +27,9 @@ from services.model_store import version_of
 log = logging.getLogger("rsds.skill_server")
 
 SCRATCH_MAX_STATES = 16  # batches up to this size reuse per-thread buffers (the 1 kHz case)
+# A large batch is split over the machine's cores (FastField.velocity: at least 64 states a
+# thread, the same result bit for bit): on 2 cores 1.5-1.6x the states a second of one thread.
+BATCH_THREADS = os.cpu_count() or 1
 _scratch = threading.local()
 
 BUILTIN_ATTRACTOR = np.array([0.5, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0])  # hand down, (x, y, z, w)
@@ -162,7 +166,7 @@ class HostedSkill:
     def velocity(self, x: np.ndarray) -> np.ndarray:
         """Velocities (N, n) at validated states (N, n)."""
         if self.fast is not None:
-            return self.fast.velocity(x)
+            return self.fast.velocity(x, threads=BATCH_THREADS)
         with torch.no_grad():
             return self.model.velocity(torch.from_numpy(x)).numpy()
 

@@ -68,6 +68,16 @@ def test_reused_buffers_do_not_leak_between_replies(registry):
     assert not np.allclose(va, vb)
 
 
+def test_a_large_batch_is_split_over_the_cores_with_the_same_result(registry):
+    hosted = registry.get("grasp")
+    x = hosted.check_states(poses(1000, seed=3))
+    assert np.array_equal(hosted.velocity(x), hosted.fast.velocity(x))  # one thread: the same
+    served = decode_array(decode(hosted.reply(on_the_wire(x)))["xdot"], "xdot")
+    with torch.no_grad():
+        expected = hosted.model.velocity(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(served, expected, rtol=0, atol=VELOCITY_ATOL)
+
+
 BAD = [
     ("NaN in row 2", lambda x: x.__setitem__((2, 1), np.nan), "state 2 contains NaN or Inf"),
     ("Inf in row 0", lambda x: x.__setitem__((0, 4), -np.inf), "state 0 contains NaN or Inf"),
