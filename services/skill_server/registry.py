@@ -28,7 +28,7 @@ log = logging.getLogger("rsds.skill_server")
 
 SCRATCH_MAX_STATES = 16  # batches up to this size reuse per-thread buffers (the 1 kHz case)
 # A large batch is split over the machine's cores (FastField.velocity: at least 64 states a
-# thread, the same result bit for bit): on 2 cores 1.5-1.6x the states a second of one thread.
+# thread, the same result bit for bit): on 2 cores 1.5-2x the states a second of one thread.
 BATCH_THREADS = os.cpu_count() or 1
 _scratch = threading.local()
 
