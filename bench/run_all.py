@@ -18,6 +18,8 @@ BENCHES = {
     "inference": ["bench_inference.py"],
     "zenoh_rtt_geodesic": ["bench_zenoh_rtt.py", "--skill", "geodesic"],
     "zenoh_rtt_grasp": ["bench_zenoh_rtt.py", "--skill", "grasp"],
+    # Zenoh's pools against one worker, and the CPU latency held (that case needs root)
+    "zenoh_runtime": ["bench_zenoh_runtime.py"],
     "sim_loop": ["bench_sim_loop.py"],
     "lockstep_zenoh_grasp": ["bench_lockstep_zenoh.py", "--skill", "grasp"],
     "lockstep_zenoh_geodesic": ["bench_lockstep_zenoh.py", "--skill", "geodesic"],
@@ -31,6 +33,7 @@ BENCHES = {
     "dashboard_render": ["bench_dashboard_render.py"],  # needs Debian's chromium (make browser)
 }
 QUICK = {**{k: ["--seconds", "2"] for k in BENCHES if k.startswith("zenoh_rtt")},
+         "zenoh_runtime": ["--seconds", "1", "--rounds", "1"],
          **{k: ["--ticks", "1000", "--repeats", "1"] for k in BENCHES if k.startswith("lockstep")}}
 
 
