@@ -166,7 +166,7 @@ class HostedSkill:
     def velocity(self, x: np.ndarray) -> np.ndarray:
         """Velocities (N, n) at validated states (N, n)."""
         if self.fast is not None:
-            return self.fast.velocity(x, threads=BATCH_THREADS)
+            return self.fast.velocity(x, threads=_batch_threads())
         with torch.no_grad():
             return self.model.velocity(torch.from_numpy(x)).numpy()
 
@@ -184,6 +184,13 @@ class HostedSkill:
             "source": self.source,
             "metadata": meta,
         }
+
+
+def _batch_threads() -> int:
+    """``BATCH_THREADS``, but one in real-time mode: the pool's threads would inherit SCHED_FIFO
+    and could hold every core away from the simulator's 1 kHz loop for the whole batch."""
+    realtime = hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == os.SCHED_FIFO
+    return 1 if realtime else BATCH_THREADS
 
 
 def _invalid(message: str) -> ProtocolError:

@@ -3,6 +3,8 @@ own torch velocity (the training path), on the built-in and the shipped learned 
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +78,20 @@ def test_a_large_batch_is_split_over_the_cores_with_the_same_result(registry):
     with torch.no_grad():
         expected = hosted.model.velocity(torch.from_numpy(x)).numpy()
     np.testing.assert_allclose(served, expected, rtol=0, atol=VELOCITY_ATOL)
+
+
+def test_real_time_mode_keeps_a_batch_on_one_core():
+    child = ("import os; from realtime import set_realtime_priority; "
+             "from services.skill_server.registry import BATCH_THREADS, _batch_threads; "
+             "before = _batch_threads(); ok = set_realtime_priority(5); "
+             "print(before == BATCH_THREADS, ok, _batch_threads())")
+    out = subprocess.run([sys.executable, "-c", child], cwd=SHIPPED.parents[1],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    normal, fifo, threads = out.stdout.split()
+    assert normal == "True"
+    if fifo == "True":  # permitted here (root): under SCHED_FIFO a batch uses one thread
+        assert threads == "1"
 
 
 BAD = [
