@@ -5,9 +5,9 @@ Ruckig + one velocity query per tick, where the query goes to a real skill serve
 Zenoh (`RemoteVelocitySource`, as the simulator service does), plain and pipelined (the query
 travels while the physics steps; `ExecutorOptions.pipeline`, with one query in flight and with
 `pipeline_depth` 2 and 3), beside the same loop with the velocity computed in-process
-(`FunctionSource` over the skill server's own hot path: the compiled check, the kernel into
-reused buffers), in the same run; also the loop's own CPU per tick (this process, every
-thread). Prints JSON.
+(`FunctionSource` over the skill server's own hot path, `HostedSkill.served_velocity`: the
+compiled check, the kernel into reused buffers), in the same run; also the loop's own CPU per
+tick (this process, every thread). Prints JSON.
 
     .venv/bin/python bench/bench_lockstep_zenoh.py [--ticks 3000] [--repeats 3]
 """
@@ -22,7 +22,6 @@ import numpy as np
 from _stack import private_stack, realtime
 
 from clients import SkillClient
-from models.manifolds import ON_MANIFOLD_ATOL
 from services.sim.remote_source import RemoteVelocitySource
 from services.skill_server.registry import SkillRegistry, builtin_skills
 from services.skill_server.server import SHIPPED
@@ -46,22 +45,6 @@ def run_ticks(robot: Robot, source, attractor, ticks: int, depth: int = 0) -> tu
     return time.perf_counter() - t0, time.process_time() - c0
 
 
-def _served_in_process(skill):
-    """The skill server's hot path in this process: the compiled check and normalisation, then
-    the kernel into reused buffers (``HostedSkill.reply`` without the encoding)."""
-    if skill.fast is None:  # a model without a fast path: the general check and velocity
-        return lambda x: skill.velocity(skill.check_states(x)).reshape(-1)
-    xn, out, ys = (np.empty((1, skill.ambient_dim)) for _ in range(3))
-
-    def velocity(x):
-        x = np.ascontiguousarray(x, dtype=np.float64).reshape(1, -1)
-        if skill.fast.normalise_into(x, ON_MANIFOLD_ATOL, xn) >= 0:
-            raise ValueError("state off the manifold")
-        skill.fast.velocity_into(xn, out, ys)
-        return out[0].copy()
-    return velocity
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=3000)
@@ -81,7 +64,8 @@ def main(argv=None) -> int:
         client.wait_for(timeout=120)
         robot = Robot(world)
         remote = RemoteVelocitySource(client.session, client.keys, args.skill, timeout=1.0)
-        inproc = FunctionSource(_served_in_process(local))
+        inproc = FunctionSource(lambda x: local.served_velocity(
+            np.ascontiguousarray(x, dtype=np.float64)).reshape(-1).copy())
         run_ticks(robot, remote, local.attractor, 300)  # warm up both paths
         run_ticks(robot, inproc, local.attractor, 300)
         out = {"skill": args.skill, "repeats": args.repeats,

@@ -45,8 +45,9 @@ def robot_loop(skill: str, index: int, start_at: float, seconds: float) -> dict:
     rtts = np.full(n, np.nan)
     errors: dict[str, int] = {}
     missed = 0
-    if priority_from_env():  # the benchmark's --realtime-priority, before the session opens
-        set_realtime_priority(priority_from_env())
+    priority = priority_from_env()  # the benchmark's --realtime-priority
+    if priority:  # before the session opens, so that Zenoh's thread inherits it
+        set_realtime_priority(priority)
     with SkillClient(timeout=TIMEOUT) as client:
         client.wait_for(timeout=max(1.0, start_at - time.time()))
         while time.time() < start_at - 0.5:  # warm the path until just before the start

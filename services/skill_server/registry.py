@@ -138,26 +138,32 @@ class HostedSkill:
 
     def reply(self, x: np.ndarray) -> bytes:
         """The reply payload of a velocity query for its decoded states ``x``; ProtocolError
-        for states that ``check_states`` refuses (with its reason).
+        for states that ``check_states`` refuses (with its reason)."""
+        return self.encode_reply(self.served_velocity(x))
+
+    def served_velocity(self, x: np.ndarray) -> np.ndarray:
+        """The velocities (N, n) a velocity query for the states ``x`` is answered with;
+        ProtocolError for states that ``check_states`` refuses (with its reason).
 
         The serving hot path: with the fast kernel and float64 states of the right shape, the
-        check and the normalisation are one compiled call, the buffers are reused per thread,
-        and the reply is a cached msgpack head plus the data.  Anything else takes the general
-        path (``check_states``, ``velocity``, ``encode``), with the same result."""
+        check and the normalisation are one compiled call and the buffers are reused per
+        thread (the array returned is this thread's buffer, valid until its next call; the
+        reply's encoding copies it).  Anything else takes the general path (``check_states``,
+        ``velocity``), with the same result."""
         fast = self.fast
         n = self.ambient_dim
         if x.ndim == 1:  # one state, as check_states accepts it
             x = x[None, :]
         if (fast is None or x.dtype != np.float64 or x.ndim != 2 or x.shape[1] != n
                 or not 0 < x.shape[0] <= SCRATCH_MAX_STATES or not x.flags.c_contiguous):
-            return self.encode_reply(self.velocity(self.check_states(x)))
+            return self.velocity(self.check_states(x))
         xn, out, ys = _buffers(x.shape)
         if fast.normalise_into(x, ON_MANIFOLD_ATOL, xn) >= 0:
             # refused: check_states raises with the reason and the row (or, at the rounding
             # edge of the tolerance, accepts; then it is served the general way)
-            return self.encode_reply(self.velocity(self.check_states(x)))
+            return self.velocity(self.check_states(x))
         fast.velocity_into(xn, out, ys)
-        return self.encode_reply(out)
+        return out
 
     def encode_reply(self, xdot: np.ndarray) -> bytes:
         """The reply payload for velocities ``xdot`` (N, n) of this skill."""

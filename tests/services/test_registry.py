@@ -14,7 +14,8 @@ import torch
 from protocol import ProtocolError, decode, decode_array, encode, encode_array
 from services.skill_server.registry import SCRATCH_MAX_STATES, SkillRegistry, builtin_skills
 
-SHIPPED = Path(__file__).resolve().parents[2] / "skills" / "shipped"
+REPO = Path(__file__).resolve().parents[2]
+SHIPPED = REPO / "skills" / "shipped"
 # The compiled kernels (models/fast) against the torch model: the same maths in another order.
 VELOCITY_ATOL = 1e-9  # in the model's velocity units (speed ~ 1), as tests/models/test_fast.py
 
@@ -85,7 +86,7 @@ def test_real_time_mode_keeps_a_batch_on_one_core():
              "from services.skill_server.registry import BATCH_THREADS, _batch_threads; "
              "before = _batch_threads(); ok = set_realtime_priority(5); "
              "print(before == BATCH_THREADS, ok, _batch_threads())")
-    out = subprocess.run([sys.executable, "-c", child], cwd=SHIPPED.parents[1],
+    out = subprocess.run([sys.executable, "-c", child], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     normal, fifo, threads = out.stdout.split()
