@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._simd import activate8, tanh8, tile
+from ._simd import LANES_PER_TILE, activate8, tanh8, tile
 
 
 def padded(units: int) -> int:
@@ -58,13 +58,14 @@ def tanh_into(x, out, bits):
 @njit(cache=True, inline="always")
 def dense(wt, nin, src, nl, dst):
     """dst[:nl] <- src[:nl, :nin] @ wt[:nin]: one layer over nl lanes, in register tiles of
-    32, 16 or 8 units (``_simd.tile``); wt's units (columns) are a multiple of 8."""
+    32, 16 or 8 units, the widest the CPU's registers take (``_simd.tile``); wt's units
+    (columns) are a multiple of 8."""
     units = wt.shape[1]
     o0 = 0
     while o0 < units:
         rem = units - o0
-        nv = 4 if rem >= 32 else 2 if rem >= 16 else 1
-        cap = 4 if nv == 4 else 8
+        nv = 4 if rem >= 32 and LANES_PER_TILE[2] else 2 if rem >= 16 and LANES_PER_TILE[1] else 1
+        cap = LANES_PER_TILE[nv // 2]
         l0 = 0
         while l0 < nl:
             lg = min(cap, nl - l0)

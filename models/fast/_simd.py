@@ -12,13 +12,18 @@ for C-contiguous float64 wt (>= nin, units), src (lanes, >= nin) and dst (lanes,
 
 Why IR: numba compiles with LLVM's SLP vectoriser off (numba #8705), and the loop vectoriser
 only vectorises the innermost loop, so written in Python the accumulators of a tile stay
-scalar or round-trip through memory.  Here they are lg x nv registers of <8 x double> (AVX-512:
-32 registers hold the largest tile, 16 accumulators and its weights), each weight row a vector
-load shared by the lg lanes, each src element a broadcast, one fused multiply-add a register:
-about 50 GFLOP/s (0.12 us) on a 32 x 32 layer of 3 lanes, 2.5x the previous kernel's
-row-at-a-time products over 4 padded lanes.  The terms are
-added in the order i = 0, 1, ..., so every element is exactly the sum that a scalar loop with
-fused multiply-adds would give.
+scalar or round-trip through memory.  Here they are registers of VEC doubles, lg x (8 nv / VEC)
+of them, each weight row a vector load shared by the lg lanes, each src element a broadcast,
+one fused multiply-add a register: about 50 GFLOP/s (0.12 us) on a 32 x 32 layer of 3 lanes
+with AVX-512, 2.5x the previous kernel's row-at-a-time products over 4 padded lanes.
+
+The tile fits the CPU that numba compiles for (``VEC``, ``tile_shapes``): its accumulators,
+one lane's weights and a broadcast in registers.  With AVX-512 (32 registers of 8 doubles) a
+tile is up to 32 units x 4 lanes or 16 units x 8; with AVX2 (16 of 4) up to 16 units x 2 lanes
+or 8 units x 6.  The AVX-512 tiles on an AVX2 machine spill their accumulators to the stack:
+a 32 x 32 layer took about 2x as long and a whole query 1.1x (docs/performance.md, "The tile
+on AVX2").  The terms are added in the order i = 0, 1, ..., so every element is exactly the
+sum that a scalar loop with fused multiply-adds would give.
 """
 
 from __future__ import annotations
@@ -27,17 +32,44 @@ import math
 
 from llvmlite import ir
 from numba import types
-from numba.core import cgutils
+from numba.core import cgutils, codegen, config
 from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
-VEC = 8  # doubles a register (AVX-512); LLVM splits them on a narrower machine
+
+def target_vector_doubles() -> int:
+    """Doubles in one SIMD register of the CPU numba compiles for (its host, or
+    $NUMBA_CPU_FEATURES): 8 with AVX-512, else 4 (AVX2; narrower ones split the vectors)."""
+    features = config.CPU_FEATURES
+    if features is None:
+        features = codegen.get_host_cpu_features()
+    return 8 if "+avx512f" in features.split(",") else 4
+
+
+VEC = target_vector_doubles()
 _F64 = ir.DoubleType()
-_V = ir.VectorType(_F64, VEC)
+_V = ir.VectorType(_F64, 8)  # tanh and the activation: 8 units (two registers on AVX2)
+_VT = ir.VectorType(_F64, VEC)  # a tile's register
 _I64 = ir.IntType(64)
 _I32 = ir.IntType(32)
-# (nv, lg) shapes of a tile: 8 nv units x lg lanes, at most 16 accumulators
-SHAPES = [(nv, lg) for nv in (1, 2, 4) for lg in range(1, 9) if nv * lg <= 16]
+
+
+def tile_shapes(vec: int) -> list[tuple[int, int]]:
+    """The (nv, lg) tiles of 8 nv units x lg lanes that stay in registers with ``vec`` doubles a
+    register: lg accumulators a lane of 8 nv / vec registers each, one lane's weights and one
+    broadcast (of 32 registers with AVX-512, 16 with AVX2), and at most 16 accumulators (the
+    largest measured with AVX-512)."""
+    registers = 32 if vec == 8 else 16
+    shapes = []
+    for nv in (1, 2, 4):
+        per_lane = nv * 8 // vec
+        shapes += [(nv, lg) for lg in range(1, 9)
+                   if lg * per_lane + per_lane + 1 <= registers and lg * per_lane <= 16]
+    return shapes
+
+
+SHAPES = tile_shapes(VEC)
+LANES_PER_TILE = tuple(max((lg for v, lg in SHAPES if v == nv), default=0) for nv in (1, 2, 4))
 
 
 def _data(context, builder, ty, value):
@@ -46,21 +78,22 @@ def _data(context, builder, ty, value):
 
 
 def _broadcast(builder, x):
-    v = builder.insert_element(ir.Constant(_V, ir.Undefined), x, ir.Constant(_I32, 0))
-    return builder.shuffle_vector(v, ir.Constant(_V, ir.Undefined),
+    v = builder.insert_element(ir.Constant(_VT, ir.Undefined), x, ir.Constant(_I32, 0))
+    return builder.shuffle_vector(v, ir.Constant(_VT, ir.Undefined),
                                   ir.Constant(ir.VectorType(_I32, VEC), [0] * VEC))
 
 
 def _vec_at(builder, row, h):
-    """The h-th <8 x double> of a row of doubles."""
-    return builder.bitcast(builder.gep(row, [ir.Constant(_I64, VEC * h)]), _V.as_pointer())
+    """The h-th tile register (VEC doubles) of a row of doubles."""
+    return builder.bitcast(builder.gep(row, [ir.Constant(_I64, VEC * h)]), _VT.as_pointer())
 
 
 def _emit_tile(builder, fma, w, s, d, nin, o0, l0, nv, lg, accs):
     """One (nv, lg) tile; w, s, d: (data pointer, row stride) of wt, src, dst."""
+    nv = nv * 8 // VEC  # registers a lane
     for lane in accs[:lg]:
         for acc in lane[:nv]:
-            builder.store(ir.Constant(_V, [0.0] * VEC), acc)
+            builder.store(ir.Constant(_VT, [0.0] * VEC), acc)
     srows = [builder.gep(s[0], [builder.mul(builder.add(l0, ir.Constant(_I64, k)), s[1])])
              for k in range(lg)]
     with cgutils.for_range(builder, nin) as loop:
@@ -85,9 +118,9 @@ def _tile_codegen(context, builder, sig, args):
     wp, wsh = _data(context, builder, wty, wt)
     sp, ssh = _data(context, builder, sty, src)
     dp, dsh = _data(context, builder, dty, dst)
-    fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_V, [_V] * 3),
+    fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_VT, [_VT] * 3),
                                          f"llvm.fma.v{VEC}f64")
-    accs = [[cgutils.alloca_once(builder, _V) for _ in range(4)] for _ in range(8)]  # registers
+    accs = [[cgutils.alloca_once(builder, _VT) for _ in range(32 // VEC)] for _ in range(8)]
     end = builder.append_basic_block("tile.end")
     switch = builder.switch(builder.add(builder.mul(nv, ir.Constant(_I64, 16)), lg), end)
     for nvc, lgc in SHAPES:
@@ -121,7 +154,7 @@ _EXP_TAYLOR = [1.0 / math.factorial(j) for j in range(14)]  # e^r to r^13
 
 
 def _const(v):
-    return ir.Constant(_V, [v] * VEC)
+    return ir.Constant(_V, [v] * 8)
 
 
 def _emit_tanh(builder, fma, x):
@@ -132,7 +165,7 @@ def _emit_tanh(builder, fma, x):
     levels instead of Horner's thirteen, measured 2-3% faster per MLP and raised the largest
     error from 2.2e-16 to 3.0e-16: not kept.)"""
     ax = builder.call(cgutils.get_or_insert_function(
-        builder.module, ir.FunctionType(_V, [_V]), f"llvm.fabs.v{VEC}f64"), [x])
+        builder.module, ir.FunctionType(_V, [_V]), "llvm.fabs.v8f64"), [x])
     y = builder.fmul(ax, _const(2.0))
     y = builder.select(builder.fcmp_ordered("<", y, _const(40.0)), y, _const(40.0))
     shifted = builder.call(fma, [y, _const(LOG2E), _const(SHIFTER)])
@@ -142,10 +175,10 @@ def _emit_tanh(builder, fma, x):
     p = _const(_EXP_TAYLOR[13])
     for c in _EXP_TAYLOR[12::-1]:  # Horner, r^13 down to 1
         p = builder.call(fma, [p, r, _const(c)])
-    vi64 = ir.VectorType(_I64, VEC)
+    vi64 = ir.VectorType(_I64, 8)
     bits = builder.shl(builder.add(builder.bitcast(shifted, vi64),
-                                   ir.Constant(vi64, [1023] * VEC)),
-                       ir.Constant(vi64, [52] * VEC))  # the low bits of shifted are k
+                                   ir.Constant(vi64, [1023] * 8)),
+                       ir.Constant(vi64, [52] * 8))  # the low bits of shifted are k
     scale = builder.bitcast(bits, _V)  # 2^k
     t = builder.fsub(_const(1.0), builder.fdiv(_const(2.0),
                                                builder.call(fma, [p, scale, _const(1.0)])))
@@ -154,7 +187,7 @@ def _emit_tanh(builder, fma, x):
 
 def _fma(builder):
     return cgutils.get_or_insert_function(builder.module, ir.FunctionType(_V, [_V] * 3),
-                                          f"llvm.fma.v{VEC}f64")
+                                          "llvm.fma.v8f64")
 
 
 def _tanh8_codegen(context, builder, sig, args):
