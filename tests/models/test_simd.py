@@ -3,12 +3,19 @@ layer product is the plain sum on every shape this CPU uses."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from numba import njit
 
 from models.fast import _simd
 from models.fast._mlp_kernels import dense, padded
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 @njit(cache=False)
@@ -39,3 +46,15 @@ def test_layer_is_the_matrix_product_on_every_tile(nl, units):
     _layer(wt, nin, src, nl, dst)
     np.testing.assert_allclose(dst[:nl], src[:nl, :nin] @ wt[:nin], rtol=0, atol=1e-13)
     assert np.all(dst[nl] == 7.0)
+
+
+@pytest.mark.parametrize(("features", "vec"), [("+avx2,+fma,-avx512f", 4),
+                                               ("+avx2,+fma,+avx512f", 8)])
+def test_the_register_width_follows_the_cpu_numba_compiles_for(features, vec):
+    # $NUMBA_CPU_FEATURES is numba's own override of the host's features: the tiles follow it
+    code = "from models.fast import _simd; print(_simd.VEC, len(_simd.SHAPES))"
+    env = {**os.environ, "NUMBA_CPU_FEATURES": features}
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True,
+                         text=True, timeout=120, check=True).stdout.split()
+    assert int(out[0]) == vec
+    assert int(out[1]) == len(_simd.tile_shapes(vec))
