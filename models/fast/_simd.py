@@ -8,7 +8,8 @@ units o0 <= o < o0 + 8 nv,
     dst[l, o] <- sum_{i < nin} src[l, i] wt[i, o]
 
 for C-contiguous float64 wt (>= nin, units), src (lanes, >= nin) and dst (lanes, units); nv is
-1, 2 or 4 (8, 16 or 32 units) and lg 1 to 8 (at most 4 when nv = 4).  Other values do nothing.
+1, 2 or 4 (8, 16 or 32 units) and lg 1 to 8, a pair of ``SHAPES`` (those that fit this CPU's
+registers: ``tile_shapes``).  Other values do nothing.
 
 Why IR: numba compiles with LLVM's SLP vectoriser off (numba #8705), and the loop vectoriser
 only vectorises the innermost loop, so written in Python the accumulators of a tile stay
@@ -90,25 +91,25 @@ def _vec_at(builder, row, h):
 
 def _emit_tile(builder, fma, w, s, d, nin, o0, l0, nv, lg, accs):
     """One (nv, lg) tile; w, s, d: (data pointer, row stride) of wt, src, dst."""
-    nv = nv * 8 // VEC  # registers a lane
+    regs = nv * 8 // VEC  # registers a lane
     for lane in accs[:lg]:
-        for acc in lane[:nv]:
+        for acc in lane[:regs]:
             builder.store(ir.Constant(_VT, [0.0] * VEC), acc)
     srows = [builder.gep(s[0], [builder.mul(builder.add(l0, ir.Constant(_I64, k)), s[1])])
              for k in range(lg)]
     with cgutils.for_range(builder, nin) as loop:
         i = loop.index
         wrow = builder.gep(w[0], [builder.add(builder.mul(i, w[1]), o0)])
-        wv = [builder.load(_vec_at(builder, wrow, h), align=8) for h in range(nv)]
+        wv = [builder.load(_vec_at(builder, wrow, h), align=8) for h in range(regs)]
         for k in range(lg):
             x = _broadcast(builder, builder.load(builder.gep(srows[k], [i])))
-            for h in range(nv):
+            for h in range(regs):
                 acc = accs[k][h]
                 builder.store(builder.call(fma, [x, wv[h], builder.load(acc)]), acc)
     for k in range(lg):
         drow = builder.gep(d[0], [builder.add(builder.mul(builder.add(l0, ir.Constant(_I64, k)),
                                                           d[1]), o0)])
-        for h in range(nv):
+        for h in range(regs):
             builder.store(builder.load(accs[k][h]), _vec_at(builder, drow, h), align=8)
 
 
