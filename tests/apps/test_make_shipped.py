@@ -2,6 +2,7 @@
 recordings (nothing taught again, nothing written beside the model) with its task's far-field
 weight, as a user runs it."""
 
+import argparse
 import subprocess
 import sys
 from pathlib import Path
@@ -9,6 +10,11 @@ from pathlib import Path
 import pytest
 
 import models
+from apps.make_shipped import RATE_HZ, recordings_for
+from models.demos import data_hash, validate_demos
+from models.manifolds import pose_manifold
+from skills.preprocess import preprocess
+from skills.teacher import TASKS
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -26,6 +32,14 @@ def test_retrain_from_the_committed_recordings(tmp_path):
     shipped = models.load_model(REPO / "skills" / "shipped" / "draw.rsds")
     assert model.metadata["far_weight"] == 0.2 == shipped.metadata["far_weight"]
     assert model.metadata["epochs"] == 2 and model.metadata["skill"] == "draw"
-    # the same recordings, preprocessed the same way: the same training data
-    assert model.metadata["data_sha256"] == shipped.metadata["data_sha256"]
+    # the same recordings, preprocessed the same way: the same training data.  Against the
+    # library's preprocessing run here, not the shipped model's digest: the preprocessed
+    # floats' last bits depend on the CPU's SIMD paths (AVX-512 and AVX2 machines differ)
+    recordings = recordings_for("draw", argparse.Namespace(from_recordings=True))
+    demos = preprocess(recordings, pose_manifold().spec(), target=TASKS["draw"].target,
+                       rate_hz=RATE_HZ)
+    assert model.metadata["data_sha256"] == data_hash(validate_demos(demos[:-1],
+                                                                     pose_manifold()))
+    for key in ("n_demos", "n_train_samples"):
+        assert model.metadata[key] == shipped.metadata[key]
     assert model.hyper["flow_scale"] == pytest.approx(shipped.hyper["flow_scale"])
