@@ -2,7 +2,6 @@
 recordings (nothing taught again, nothing written beside the model) with its task's far-field
 weight, as a user runs it."""
 
-import argparse
 import subprocess
 import sys
 from pathlib import Path
@@ -10,9 +9,9 @@ from pathlib import Path
 import pytest
 
 import models
-from apps.make_shipped import RATE_HZ, recordings_for
 from models.demos import data_hash, validate_demos
 from models.manifolds import pose_manifold
+from services.trainer.demofile import load_demos
 from skills.preprocess import preprocess
 from skills.teacher import TASKS
 
@@ -35,9 +34,10 @@ def test_retrain_from_the_committed_recordings(tmp_path):
     # the same recordings, preprocessed the same way: the same training data.  Against the
     # library's preprocessing run here, not the shipped model's digest: the preprocessed
     # floats' last bits depend on the CPU's SIMD paths (AVX-512 and AVX2 machines differ)
-    recordings = recordings_for("draw", argparse.Namespace(from_recordings=True))
-    demos = preprocess(recordings, pose_manifold().spec(), target=TASKS["draw"].target,
-                       rate_hz=RATE_HZ)
+    _, stored = load_demos(REPO / "skills" / "shipped" / "draw_demos.npz")
+    demos = preprocess([(times, poses) for poses, times in stored], pose_manifold().spec(),
+                       target=TASKS["draw"].target,
+                       rate_hz=shipped.metadata["preprocess"]["rate_hz"])
     assert model.metadata["data_sha256"] == data_hash(validate_demos(demos[:-1],
                                                                      pose_manifold()))
     for key in ("n_demos", "n_train_samples"):
