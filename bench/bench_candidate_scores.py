@@ -63,12 +63,15 @@ def main() -> int:
     with open(a.study / "results.csv", newline="") as fh:
         rows = {(r["shape"], int(r["seed"]), r["method"]): r for r in csv.DictReader(fh)}
     bench = benchmark(a.benchmark)
-    scored = []
+    scored, demos_of = [], {}
     for (shape, seed, method), row in sorted(rows.items()):
         path = a.study / "models" / f"{shape}_{method}_s{seed}.rsds"
         if method == "geodesic" or not path.exists():
             continue
-        demos = bench.load(shape, subsample=a.subsample, radius=DEFAULT_RADIUS).train_demos
+        if shape not in demos_of:  # one load a shape, shared by its methods and seeds
+            demos_of[shape] = bench.load(shape, subsample=a.subsample,
+                                         radius=DEFAULT_RADIUS).train_demos
+        demos = demos_of[shape]
         model = models.load_model(path)
         scored.append({"shape": shape, "method": method, "seed": seed,
                        "reproduction": reproduction_dtwd(model, demos),
