@@ -1,13 +1,14 @@
 """Cost of one training epoch (full-batch Adam step) on a LASA shape, variants side by side.
 
-    .venv/bin/python bench/bench_epoch.py [--shape PShape] [--rounds 5] [--epochs 12]
-                                          [--variants f64 f32 threads2 ...]
+    .venv/bin/python bench/bench_epoch.py [--benchmark lasa] [--shape PShape] [--rounds 5]
+                                          [--epochs 12] [--variants f64 f32 threads2 ...]
 
 Each variant is a set of ``TrainSettings`` overrides (below). The variants run in turn,
 ``--rounds`` times, each time a short ``models.train`` of ``--epochs`` epochs, so that a load
 change on this shared machine hits every variant alike; a round's figure is the median
 interval between epochs (the callback's clock: forward, backward and the Adam step, without
-the k-means and checks before and after). Reported per variant: the median over the rounds,
+the k-means and checks before and after). ``--benchmark`` picks the data: LASA on S² (the
+default), R-LASA on S³ (``rlasa-uq``) or on SPD(2) (``rlasa-spd``). Reported per variant: the median over the rounds,
 and its ratio to the first variant's. JSON on stdout; the load average beside it.
 
 Variants:
@@ -19,9 +20,9 @@ Variants:
     f32s51     float32 at 51 samples
     f32steps4  float32 and 4 steps per chart (bench_training.py's q600)
     f32steps4s51  the same at 51 samples
-    compiled, f32steps4compiled, threads2compiled   f64, f32steps4 and threads2 with each
-               chart step one ``torch.compile``d graph (``compile_steps``; needs a C++
-               compiler). Its compile time is in ``to_first_epoch_s`` of the first round
+    compiled, f32steps4compiled, threads2compiled, compileds51   f64, f32steps4, threads2 and
+               s51 with each chart step one ``torch.compile``d graph (``compile_steps``; needs
+               a C++ compiler). Its compile time is in ``to_first_epoch_s`` of the first round
 """
 
 from __future__ import annotations
@@ -49,17 +50,19 @@ VARIANTS = {
     "compiled": ({"compile_steps": True}, 10),
     "f32steps4compiled": ({"dtype": "float32", "steps_per_chart": 4, "compile_steps": True}, 10),
     "threads2compiled": ({"num_threads": 2, "compile_steps": True}, 10),
+    "compileds51": ({"compile_steps": True}, 20),
 }
 
 
-def epoch_time(shape: str, overrides: dict, subsample: int, epochs: int
+def epoch_time(bench: str, shape: str, overrides: dict, subsample: int, epochs: int
                ) -> tuple[float, float, float]:
     """(median wall time between consecutive epochs, time to the end of the first epoch
     (with any compiling), the final loss) of one short training."""
     import models
-    from skills.lasa import load_shape
+    from skills.benchmarks import benchmark
+    from skills.lasa import DEFAULT_RADIUS
 
-    skill = load_shape(shape, subsample=subsample)
+    skill = benchmark(bench).load(shape, subsample=subsample, radius=DEFAULT_RADIUS)
     stamps: list[float] = []
     settings = models.TrainSettings(epochs=epochs, samples_per_demo=None, seed=0,
                                     **{"num_threads": 1, **overrides})
@@ -72,6 +75,7 @@ def epoch_time(shape: str, overrides: dict, subsample: int, epochs: int
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--benchmark", default="lasa", choices=("lasa", "rlasa-uq", "rlasa-spd"))
     parser.add_argument("--shape", default="PShape")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     parser.add_argument("--rounds", type=int, default=5)
@@ -86,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.rounds):
         for name in args.variants:
             overrides, subsample = VARIANTS[name]
-            t, t0, final[name] = epoch_time(args.shape, overrides, subsample, args.epochs)
+            t, t0, final[name] = epoch_time(args.benchmark, args.shape, overrides, subsample,
+                                            args.epochs)
             times[name].append(t)
             first[name].append(round(t0, 2))
     base = statistics.median(times[args.variants[0]])
@@ -94,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
              "ratio": round(statistics.median(t) / base, 3),
              "rounds_s": [round(x, 5) for x in t], "to_first_epoch_s": first[name],
              "final_loss": final[name]} for name, t in times.items()]
-    print(json.dumps({"benchmark": "training-epoch", "shape": args.shape,
+    print(json.dumps({"benchmark": "training-epoch", "data": args.benchmark, "shape": args.shape,
                       "rounds": args.rounds, "epochs": args.epochs,
                       "torch": torch.__version__, "python": platform.python_version(),
                       "cpu_count": os.cpu_count(),

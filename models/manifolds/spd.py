@@ -146,8 +146,8 @@ class SPD(Manifold):
         factor instead of an exception, so that the batch goes on and the NaN marks that
         point, as the other manifolds' verbs do; ``check_point`` says why at a boundary."""
         g, info = torch.linalg.cholesky_ex(_sym(_mat(x, self.n)))
-        if bool((info != 0).any()):
-            g = torch.where((info != 0)[..., None, None], torch.nan, g)
+        # Unconditionally: a test of info on the host would break a compiled chart step's graph.
+        g = torch.where((info != 0)[..., None, None], torch.nan, g)
         eye = torch.eye(self.n, dtype=x.dtype, device=x.device).expand_as(g)
         return g, torch.linalg.solve_triangular(g, eye, upper=False)
 
