@@ -8,8 +8,9 @@ Each variant is a set of ``TrainSettings`` overrides (below). The variants run i
 change on this shared machine hits every variant alike; a round's figure is the median
 interval between epochs (the callback's clock: forward, backward and the Adam step, without
 the k-means and checks before and after). ``--benchmark`` picks the data: LASA on S² (the
-default), R-LASA on S³ (``rlasa-uq``) or on SPD(2) (``rlasa-spd``). Reported per variant: the median over the rounds,
-and its ratio to the first variant's. JSON on stdout; the load average beside it.
+default), R-LASA on S³ (``rlasa-uq``) or on SPD(2) (``rlasa-spd``). Reported per variant: the
+median over the rounds, and its ratio to the first variant's. JSON on stdout; the load average
+beside it.
 
 Variants:
     f64        the defaults: float64, one torch thread, 100 samples per demonstration
