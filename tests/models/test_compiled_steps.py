@@ -39,7 +39,7 @@ def test_compiled_steps_train_the_same_model(demos_of, gshape_demos):
     compiled = train(demos, manifold, compile_steps=True, **settings)
     assert counters["stats"]["unique_graphs"] > graphs_before  # the steps did run compiled
     # each step is one graph: a break (a host-side test of a tensor, say) runs the rest eagerly
-    # and loses most of the gain (SPD's Cholesky check did: 1.1 s an epoch against 0.3)
+    # and loses much of the gain (SPD's Cholesky check did: 0.42 s an epoch against 0.185)
     new_breaks = {k: v for k, v in counters["graph_break"].items() if v}
     assert sum(counters["graph_break"].values()) == breaks_before, new_breaks
     assert compiled.metadata["compile_steps"] and not eager.metadata["compile_steps"]
