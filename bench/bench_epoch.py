@@ -75,8 +75,10 @@ def epoch_time(bench: str, shape: str, overrides: dict, subsample: int, epochs: 
 
 
 def main(argv: list[str] | None = None) -> int:
+    from skills.benchmarks import BENCHMARKS
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--benchmark", default="lasa", choices=("lasa", "rlasa-uq", "rlasa-spd"))
+    parser.add_argument("--benchmark", default="lasa", choices=sorted(BENCHMARKS))
     parser.add_argument("--shape", default="PShape")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     parser.add_argument("--rounds", type=int, default=5)

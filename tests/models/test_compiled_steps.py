@@ -40,8 +40,7 @@ def test_compiled_steps_train_the_same_model(demos_of, gshape_demos):
     assert counters["stats"]["unique_graphs"] > graphs_before  # the steps did run compiled
     # each step is one graph: a break (a host-side test of a tensor, say) runs the rest eagerly
     # and loses much of the gain (SPD's Cholesky check did: 0.42 s an epoch against 0.185)
-    new_breaks = {k: v for k, v in counters["graph_break"].items() if v}
-    assert sum(counters["graph_break"].values()) == breaks_before, new_breaks
+    assert sum(counters["graph_break"].values()) == breaks_before, dict(counters["graph_break"])
     assert compiled.metadata["compile_steps"] and not eager.metadata["compile_steps"]
     a, b = eager.metadata["loss_history"], compiled.metadata["loss_history"]
     assert len(a) == len(b) == EPOCHS and a[-1] < a[0]  # it trained
