@@ -13,8 +13,10 @@ tuples (built by ``field.FastField``):
 
 Work arrays are views into one buffer preallocated per thread (``_layout_kernels.carve``).
 ``velocity_batch`` first takes every argument as a borrowed array (``_simd.borrowed``: no
-owner), so that none of the views and calls below touches a reference count; ``chart_field``
-(with the MLP and the manifold verbs it calls) is inlined into the step loop.
+owner), so that none of the views and calls below touches a reference count; ``chart_fields``
+(with the MLP and the manifold verbs it calls) is inlined into the step loop.  A batch goes
+through psi in groups of states whose chart steps run in lock step, so that one pass of the
+MLP serves the whole group (``_mlp_kernels.mlp_jvp``).
 """
 
 from __future__ import annotations
@@ -47,19 +49,39 @@ from ._spdn_kernels import normalise as spdn_normalise
 
 # --- the discrete psi with its exact differential (flow.integrate) -------------------------------
 @njit(cache=True, inline="always")
-def chart_field(lay, net, c, w, t, dc, dw, at_centre, out, dout, ws):
-    """F_c(w, t) and its derivative into out, dout (``flow.chart_field``);
-    ws = (z, dz, cache, mlp work)."""
+def chart_fields(lay, net, g, t, src, at_centre, gw):
+    """inc_q <- F_c(w, t) and dinc_q its derivative, for each state q < g of a group
+    (``flow.chart_field``), with (w, dw) the solver block ``src`` (1: w, 3: wt).  The g MLP
+    evaluations run as one (``_mlp_kernels.mlp_jvp``); the manifold maps before and after it
+    state by state."""
     ftype, fstart, fsize = lay
-    z, dz, cache, mw = ws
-    if at_centre:
-        mlp_jvp(net, c, t, dc, out, dout, mw)
-        output_tangent_jvp_inplace(ftype, fstart, fsize, c, out, dc, dout)
-        return
-    expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, z, dz, cache)
-    mlp_jvp(net, z, t, dz, out, dout, mw)
-    output_tangent_jvp_inplace(ftype, fstart, fsize, z, out, dz, dout)
-    chart_velocity_jvp_inplace(ftype, fstart, fsize, c, w, out, dc, dw, dout, cache)
+    za3, cache, blk, _, mw = gw
+    m = za3.shape[1]
+    n = za3.shape[2]
+    for q in range(g):  # z_q = Exp_c(w) with its frame, as the MLP's lanes
+        c, dc = blk[q, 0, 0], blk[q, 0, 1:]
+        if at_centre:
+            za3[q, 0, :] = c
+            za3[q, 1:, :] = dc
+        else:
+            expmap_jvp(ftype, fstart, fsize, c, blk[q, src, 0], dc, blk[q, src, 1:],
+                       za3[q, 0], za3[q, 1:], cache[q])
+    mlp_jvp(net, t, g, m - 1, mw)
+    zo = mw[3]
+    b_out = net[5]
+    for q in range(g):
+        out, dout = blk[q, 2, 0], blk[q, 2, 1:]
+        r = q * m
+        for o in range(n):
+            out[o] = zo[r, o] + b_out[o]
+        for k in range(m - 1):
+            for o in range(n):
+                dout[k, o] = zo[r + 1 + k, o]
+        z, dz = za3[q, 0], za3[q, 1:]
+        output_tangent_jvp_inplace(ftype, fstart, fsize, z, out, dz, dout)
+        if not at_centre:
+            chart_velocity_jvp_inplace(ftype, fstart, fsize, blk[q, 0, 0], blk[q, src, 0], out,
+                                       blk[q, 0, 1:], blk[q, src, 1:], dout, cache[q])
 
 
 @njit(cache=True, fastmath={"contract"})
@@ -70,48 +92,59 @@ def _axpy(out, y, a, x, div):
 
 
 @njit(cache=True)
-def _rk4_step(lay, net, c, dc, t, hh, first, sw, ws):
-    """w <- w + h (k1 + 2 k2 + 2 k3 + k4) / 6 with its frame (``flow.rk4_increment``)."""
-    _, w, _, dw, inc, dinc, wt, dwt, acc, _, flat = sw
+def _rk4_step(lay, net, g, t, hh, first, gw):
+    """w <- w + h (k1 + 2 k2 + 2 k3 + k4) / 6 with its frame, for each state of a group
+    (``flow.rk4_increment``)."""
+    flat = gw[3]
     for stage in range(4):  # k2, k3 at t + h/2, k4 at t + h
         a = hh if stage == 3 else 0.5 * hh
-        if stage == 0:
-            flat[3][:] = flat[1]
-        else:
-            _axpy(flat[3], flat[1], a, flat[2], 1.0)
+        for q in range(g):
+            if stage == 0:
+                flat[q, 3, :] = flat[q, 1]
+            else:
+                _axpy(flat[q, 3], flat[q, 1], a, flat[q, 2], 1.0)
         ts = t if stage == 0 else t + a
-        chart_field(lay, net, c, wt, ts, dc, dwt, first and stage == 0, inc, dinc, ws)
-        if stage == 0:
-            flat[4][:] = flat[2]
-        else:  # acc = k1 + 2 k2 + 2 k3 + k4
-            _axpy(flat[4], flat[4], 1.0 if stage == 3 else 2.0, flat[2], 1.0)
-    _axpy(flat[1], flat[1], hh, flat[4], 6.0)
+        chart_fields(lay, net, g, ts, 3, first and stage == 0, gw)
+        for q in range(g):
+            if stage == 0:
+                flat[q, 4, :] = flat[q, 2]
+            else:  # acc = k1 + 2 k2 + 2 k3 + k4
+                _axpy(flat[q, 4], flat[q, 4], 1.0 if stage == 3 else 2.0, flat[q, 2], 1.0)
+    for q in range(g):
+        _axpy(flat[q, 1], flat[q, 1], hh, flat[q, 4], 6.0)
 
 
 @njit(cache=True)
-def integrate(lay, net, charts, x, dx, y, dy, ws, sw):
-    """psi(x) into y and its differential along dx (k, n) into dy (``flow.integrate``, forward).
-    sw: solver work arrays (c, w, dc, dw, inc, dinc, wt, dwt, acc, dacc, flat): each state
-    with its frame one (1 + k, n) block, flat[0..4] those of c, w, inc, wt, acc as vectors."""
+def integrate(lay, net, charts, g, xs, s0, ex, ys, jex, gw):
+    """psi(xs[s0 + q]) into ys[s0 + q] and its differential along ex[q] (d, n) into jex[q], for
+    the g states q of a group, in lock step (``flow.integrate``, forward).  gw: the group's
+    work (``_layout_kernels.carve``): blk[q] holds state q's solver blocks c, w, inc, wt, acc,
+    each with its frame, (5, 1 + d, n), flat[q] the same as (5, (1 + d) n)."""
     ftype, fstart, fsize = lay
     n_charts, steps, rk4 = charts
-    c, w, dc, dw, inc, dinc, _, _, _, _, flat = sw
+    _, cache, blk, flat, _ = gw
     total = n_charts * steps
     hh = 1.0 / total
-    c[:] = x
-    dc[:, :] = dx
+    for q in range(g):
+        blk[q, 0, 0, :] = xs[s0 + q]
+        blk[q, 0, 1:, :] = ex[q]
     for i in range(n_charts):
-        flat[1][:] = 0.0
+        for q in range(g):
+            flat[q, 1, :] = 0.0
         for j in range(steps):
             t = (i * steps + j) / total
             if rk4:
-                _rk4_step(lay, net, c, dc, t, hh, j == 0, sw, ws)
+                _rk4_step(lay, net, g, t, hh, j == 0, gw)
             else:  # Euler: w <- w + h F_c(w, t)
-                chart_field(lay, net, c, w, t, dc, dw, j == 0, inc, dinc, ws)
-                _axpy(flat[1], flat[1], hh, flat[2], 1.0)
-        expmap_jvp(ftype, fstart, fsize, c, w, dc, dw, y, dy, ws[2])
-        c[:] = y
-        dc[:, :] = dy
+                chart_fields(lay, net, g, t, 1, j == 0, gw)
+                for q in range(g):
+                    _axpy(flat[q, 1], flat[q, 1], hh, flat[q, 2], 1.0)
+        for q in range(g):  # the next chart's centre: Exp_c(w)
+            y = ys[s0 + q]
+            expmap_jvp(ftype, fstart, fsize, blk[q, 0, 0], blk[q, 1, 0], blk[q, 0, 1:],
+                       blk[q, 1, 1:], y, jex[q], cache[q])
+            blk[q, 0, 0, :] = y
+            blk[q, 0, 1:, :] = jex[q]
 
 
 # --- the pullback (pullback.pullback_solve) -----------------------------------------------------
@@ -191,51 +224,55 @@ def magnitude(x, mag):
     return k * math.tanh(dist(mt, ms, mz, product, x, attractor) / goal_radius)
 
 
-@njit(cache=True)
-def direction(x, psi, wk, y, u):
-    """u <- the pulled-back unit direction D psi*(g_n(psi(x))), not yet normalised, and y <-
-    psi(x) (``_DiffeoField.latent_direction``).  False where the pullback is singular."""
-    (ftype, fstart, fsize), fdim, has_flow, net, charts, y_star = psi
-    ws, sw, ex, fy, jex, lg, mat, beta = wk
-    if not has_flow:  # psi = identity: the canonical field itself
-        y[:] = x
-        unit_log(ftype, fstart, fsize, x, y_star, u)
-        return True
-    tangent_basis(ftype, fstart, fsize, fdim, x, ex)
-    integrate(psi[0], net, charts, x, ex, y, jex, ws, sw)
-    unit_log(ftype, fstart, fsize, y, y_star, lg)
-    tangent_basis(ftype, fstart, fsize, fdim, y, fy)
-    return pullback_solve(ex, jex, fy, lg, mat, beta, u)
-
-
 @njit(cache=True, nogil=True)
 def velocity_batch(xs, out, ys, fp, ip, work):
     """Velocities of a batch xs (N, n) into out (N, n) and psi(xs) into ys (>= N, n).  Returns
     the index of the first state whose pullback matrix was singular (its row of out is NaN),
-    or -1.  fp, ip: the model (``_layout_kernels.pack``); work: its work buffer."""
+    or -1.  fp, ip: the model (``_layout_kernels.pack``); work: its work buffer.
+
+    The states go through psi in groups of G (``_layout_kernels.group_size``), the rest state
+    by state: the unit direction D psi*(g_n(psi(x))) (``_DiffeoField.latent_direction``), the
+    magnitude and the projection."""
     xs, out, ys, fp, ip, work = (borrowed(xs), borrowed(out), borrowed(ys), borrowed(fp),
                                  borrowed(ip), borrowed(work))  # no reference counts inside
     psi, mag, output = unpack(fp, ip)
+    (ftype, fstart, fsize), fdim, has_flow, net, charts, y_star = psi
     (ot, os_, oz), project = output
-    wk, u, v = carve(work, ip)
-    n = xs.shape[1]
+    gw, ex, jex, fy, lg, mat, beta, u, v = carve(work, ip)
+    group = ex.shape[0]
+    nstate, n = xs.shape
     bad = -1
-    for s in range(xs.shape[0]):
-        x = xs[s]
-        if not direction(x, psi, wk, ys[s], u):
-            if bad < 0:
-                bad = s
-            out[s, :] = np.nan
-            continue
-        un = safe_norm(u)
-        if un <= 0:
-            un = 1.0
-        scale = magnitude(x, mag)
-        for i in range(n):
-            v[i] = scale * (u[i] / un)
-        if project:
-            proju_inplace(ot, os_, oz, x, v)
-        out[s, :] = v
+    for s0 in range(0, nstate, group):
+        g = min(group, nstate - s0)
+        if has_flow:
+            for q in range(g):
+                tangent_basis(ftype, fstart, fsize, fdim, xs[s0 + q], ex[q])
+            integrate(psi[0], net, charts, g, xs, s0, ex, ys, jex, gw)
+        for q in range(g):
+            s = s0 + q
+            x = xs[s]
+            if has_flow:
+                unit_log(ftype, fstart, fsize, ys[s], y_star, lg)
+                tangent_basis(ftype, fstart, fsize, fdim, ys[s], fy)
+                ok = pullback_solve(ex[q], jex[q], fy, lg, mat, beta, u)
+            else:  # psi = identity: the canonical field itself
+                ys[s, :] = x
+                unit_log(ftype, fstart, fsize, x, y_star, u)
+                ok = True
+            if not ok:
+                if bad < 0:
+                    bad = s
+                out[s, :] = np.nan
+                continue
+            un = safe_norm(u)
+            if un <= 0:
+                un = 1.0
+            scale = magnitude(x, mag)
+            for i in range(n):
+                v[i] = scale * (u[i] / un)
+            if project:
+                proju_inplace(ot, os_, oz, x, v)
+            out[s, :] = v
     return bad
 
 

@@ -19,9 +19,19 @@ from ._manifold_kernels import CACHE_WIDTH, SPDN
 from ._mlp_kernels import padded
 
 # ip header: n, d, has_flow, n_charts, steps, rk4, U, hidden, P, F, MF, product,
-# centres, OF, project, the chart-step cache's row width; then the layouts (flow: ftype,
-# fstart, fsize, fdim; magnitude and output: ftype, fstart, fsize)
-_HEADER = 16
+# centres, OF, project, the chart-step cache's row width, the group size G; then the layouts
+# (flow: ftype, fstart, fsize, fdim; magnitude and output: ftype, fstart, fsize)
+_HEADER = 17
+# MLP lanes a group of states fills (9 states on S^2, 4 on R^3 x S^3, 7 on SPD(2)): one MLP
+# pass over 12 lanes cost about 1.1x one over S^2's 3, and whole batches gained up to about 24
+# lanes on S^2 and 28-42 on R^3 x S^3, no more beyond (docs/performance.md, "Groups of states")
+GROUP_LANES = 28
+
+
+def group_size(d: int) -> int:
+    """States whose chart steps run in lock step, their MLP evaluations in one pass: about
+    ``GROUP_LANES`` lanes of 1 + d (a value and d frame directions each), at least 1."""
+    return max(1, round(GROUP_LANES / (1 + d)))
 
 
 def cache_width(ftype, fsize) -> int:
@@ -30,14 +40,15 @@ def cache_width(ftype, fsize) -> int:
                                 for t, m in zip(ftype, fsize, strict=True) if t == SPDN])
 
 
-def pack(n, flow_layout, fdim, has_flow, net, charts, y_star, mag, out_layout, project):
-    """(fp, ip, y_star slice of fp) for ``unpack``; arguments as ``FastField`` builds them."""
+def pack(n, flow_layout, fdim, has_flow, net, charts, y_star, mag, out_layout, project, group):
+    """(fp, ip, y_star slice of fp) for ``unpack``; arguments as ``FastField`` builds them,
+    ``group`` the group size G (``group_size``)."""
     (mt, ms, mz), product, centers, sigma, rbf_w, speed, kappa_max, goal_radius, att = mag
     net = _transposed(net)
     d = int(fdim.sum())
     head = [n, d, int(has_flow), *charts, net[0].shape[1], net[2].shape[0], net[5].shape[1],
             len(fdim), len(mt), int(product), centers.shape[0], len(out_layout[0]),
-            int(project), cache_width(flow_layout[0], flow_layout[2])]
+            int(project), cache_width(flow_layout[0], flow_layout[2]), int(group)]
     ip = np.concatenate([np.array(head, np.int64), *flow_layout, fdim, mt, ms, mz,
                          *out_layout]).astype(np.int64)
     parts = [*net, y_star, centers, sigma, rbf_w,
@@ -113,33 +124,36 @@ def unpack(fp, ip):
 
 def work_size(ip) -> int:
     """Float64 elements of the work buffer of ``carve``."""
-    n, d, width, pn, nf, cw = (int(ip[i]) for i in (0, 1, 6, 8, 9, 15))
-    lanes = d + 1
-    return lanes * (n + 2 * width + pn) + n + d * n + cw * nf \
-        + 5 * n + 5 * d * n + 3 * d * n + n + d * d + d + 2 * n
+    n, d, width, pn, nf, cw, g = (int(ip[i]) for i in (0, 1, 6, 8, 9, 15, 16))
+    lanes = g * (d + 1)
+    return lanes * (n + 2 * width + pn) + g * (nf * cw + 5 * (1 + d) * n + 2 * d * n) \
+        + d * n + n + d * d + d + 2 * n
 
 
 @njit(cache=True)
 def carve(work, ip):
-    """(wk, u, v) of ``_field_kernels.velocity_batch`` as views into ``work``."""
-    n, d, width, pn, nf, cw = ip[0], ip[1], ip[6], ip[8], ip[9], ip[15]
-    za, o = _take(work, 0, d + 1, n)
-    a, o = _take(work, o, d + 1, width)
-    b, o = _take(work, o, d + 1, width)
-    zo, o = _take(work, o, d + 1, pn)
-    z, o = _take(work, o, 1, n)
-    dz, o = _take(work, o, d, n)
-    cache, o = _take(work, o, nf, cw)
-    ws = (z[0], dz, cache, (za, a, b, zo))
-    flat, o = _take(work, o, 5, (1 + d) * n)  # c, w, inc, wt, acc, each with its frame
-    b = flat.reshape((5, 1 + d, n))
-    sw = (b[0, 0], b[1, 0], b[0, 1:], b[1, 1:], b[2, 0], b[2, 1:], b[3, 0], b[3, 1:], b[4, 0],
-          b[4, 1:], flat)
-    ex, o = _take(work, o, d, n)
+    """(gw, ex, jex, fy, lg, mat, beta, u, v) of ``_field_kernels.velocity_batch`` as views into
+    ``work``: gw = (za3, cache, blk, flat, mlp work) and ex, jex with a leading axis of the G
+    states of a group, the rest one state's at a time."""
+    n, d, width, pn, nf, cw, g = ip[0], ip[1], ip[6], ip[8], ip[9], ip[15], ip[16]
+    m = d + 1
+    za, o = _take(work, 0, g * m, n)
+    a, o = _take(work, o, g * m, width)
+    b, o = _take(work, o, g * m, width)
+    zo, o = _take(work, o, g * m, pn)
+    cache = work[o:o + g * nf * cw].reshape((g, nf, cw))
+    o += g * nf * cw
+    # per state: c, w, inc, wt, acc, each with its frame, as (5, 1 + d, n) and (5, (1 + d) n)
+    flat = work[o:o + g * 5 * m * n].reshape((g, 5, m * n))
+    o += g * 5 * m * n
+    ex = work[o:o + g * d * n].reshape((g, d, n))
+    o += g * d * n
+    jex = work[o:o + g * d * n].reshape((g, d, n))
+    o += g * d * n
     fy, o = _take(work, o, d, n)
-    jex, o = _take(work, o, d, n)
     lg, o = _take(work, o, 1, n)
     mat, o = _take(work, o, d, d)
     beta, o = _take(work, o, 1, d)
     uv, o = _take(work, o, 2, n)
-    return (ws, sw, ex, fy, jex, lg[0], mat, beta[0]), uv[0], uv[1]
+    gw = (za.reshape((g, m, n)), cache, flat.reshape((g, 5, m, n)), flat, (za, a, b, zo))
+    return gw, ex, jex, fy, lg[0], mat, beta[0], uv[0], uv[1]

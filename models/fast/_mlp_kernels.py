@@ -1,20 +1,21 @@
 """Numba kernels of eta, the tanh MLP, with its analytic Jacobian along a frame (``flow.mlp_jvp``).
 
-Layout: the value and the k frame directions of one evaluation travel together as the rows
-("lanes") of one (1 + k, units) matrix per layer: lane 0 the value, lanes 1..k the directions.
+Layout: the value and the k frame directions of one evaluation travel together as rows
+("lanes") of one (g (1 + k), units) matrix per layer, and the g evaluations of a group of states
+one after the other: lane q (1 + k) the value of evaluation q, the next k lanes its directions.
 A layer is one small matrix product lanes x W^T, computed in register tiles over the output
 units (``_simd.tile``: each weight vector loaded once for up to 8 lanes), and the tanh of a
-layer is one vectorised loop over the value lane (``tanh_into``: one exp each, by a
+layer is one vectorised loop over each value lane (``tanh_into``: one exp each, by a
 polynomial, with no libm call, so that it vectorises too); the direction lanes are scaled by
-its derivative 1 - tanh^2, reused from the value.
+its derivative 1 - tanh^2, reused from their value.
 
 ``net`` is the tuple (w_in, b_in, w_hid, b_hid, w_out, b_out) of the weights transposed to
 (fan_in, fan_out), the fan_out padded with zeros to U (the width) or P (n) units, each a
 multiple of 8: w_in (n + 1, U), its last row multiplying t, b_in (U,), w_hid (layers, U, U),
 b_hid (layers, U), w_out (U, P), b_out (n,).  Padded units stay 0 in the value lane and carry
 zero weights onward, so they change nothing.  ``work`` is the tuple (za, a, b, zo) of
-float64 (lanes, n), (lanes, U), (lanes, U) and (lanes, P).  A deliberate difference from
-torch, at the rounding level: tanh is computed from one polynomial exp.
+float64 (lanes, n), (lanes, U), (lanes, U) and (lanes, P), lanes >= g (1 + k).  A deliberate
+difference from torch, at the rounding level: tanh is computed from one polynomial exp.
 """
 
 from __future__ import annotations
@@ -75,39 +76,41 @@ def dense(wt, nin, src, nl, dst):
 
 
 @njit(cache=True, inline="always")
-def _activate(h, nl):
-    """h <- (tanh(h[0]), tanh'(h[0]) h[1:nl]): the value lane through tanh, the direction
-    lanes through its derivative 1 - tanh^2 (the chain rule of ``flow.mlp_jvp``), 8 units at
-    a time in registers (``_simd.activate8``)."""
-    for o in range(0, h.shape[1], 8):
-        activate8(h, o, nl)
+def _activate(h, g, m):
+    """For each of the g evaluations in h (m lanes each): its value lane through tanh, its
+    direction lanes through the derivative 1 - tanh^2 (the chain rule of ``flow.mlp_jvp``), 8
+    units at a time in registers (``_simd.activate8``)."""
+    for q in range(g):
+        for o in range(0, h.shape[1], 8):
+            activate8(h, o, q * m, m)
 
 
 @njit(cache=True, fastmath={"contract"}, inline="always")
-def mlp_jvp(net, z, t, dz, e, de, work):
-    """e = eta(z, t), de = D_z eta along dz (k, n) (``flow.mlp_jvp``)."""
-    w_in, b_in, w_hid, b_hid, w_out, b_out = net
+def mlp_jvp(net, t, g, k, work):
+    """eta(z_q, t) and D_z eta(z_q, t) along the frame dz_q (k, n) of g evaluations at once
+    (``flow.mlp_jvp``): za's rows q (1 + k) hold z_q and the next k rows dz_q; zo's same rows
+    receive eta(z_q, t) - b_out (value row; add b_out) and the k derivative rows.
+
+    The g evaluations share every layer's pass over the weights (``dense`` over g (1 + k)
+    lanes), each lane still the same sum in the same order as alone: grouping changes no bit
+    of the result."""
+    w_in, b_in, w_hid, b_hid, w_out, _ = net
     za, a, b, zo = work
-    n = z.shape[0]
-    nl = dz.shape[0] + 1
-    for i in range(n):  # [z; dz] as lanes
-        za[0, i] = z[i]
-    for k in range(nl - 1):
-        for i in range(n):
-            za[k + 1, i] = dz[k, i]
+    n = za.shape[1]
+    m = k + 1
+    nl = g * m
     dense(w_in, n, za, nl, a)
-    for o in range(a.shape[1]):
-        a[0, o] += t * w_in[n, o] + b_in[o]
+    for q in range(g):
+        r = q * m
+        for o in range(a.shape[1]):
+            a[r, o] += t * w_in[n, o] + b_in[o]
     for h in range(w_hid.shape[0]):
-        _activate(a, nl)
+        _activate(a, g, m)
         dense(w_hid[h], a.shape[1], a, nl, b)
-        for o in range(b.shape[1]):
-            b[0, o] += b_hid[h, o]
+        for q in range(g):
+            r = q * m
+            for o in range(b.shape[1]):
+                b[r, o] += b_hid[h, o]
         a, b = b, a
-    _activate(a, nl)
+    _activate(a, g, m)
     dense(w_out, a.shape[1], a, nl, zo)
-    for o in range(n):
-        e[o] = zo[0, o] + b_out[o]
-    for k in range(nl - 1):
-        for o in range(n):
-            de[k, o] = zo[k + 1, o]

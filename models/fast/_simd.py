@@ -211,14 +211,15 @@ def tanh8(typingctx, x, i, out):
 
 
 def _activate8_codegen(context, builder, sig, args):
-    h, o, nl = args
+    h, o, r0, nl = args
     hp, hsh = _data(context, builder, sig.args[0], h)
-    p0 = builder.bitcast(builder.gep(hp, [o]), _V.as_pointer())
+    p0 = builder.bitcast(builder.gep(hp, [builder.add(builder.mul(r0, hsh[1]), o)]),
+                         _V.as_pointer())
     t = _emit_tanh(builder, _fma(builder), builder.load(p0, align=8))
     builder.store(t, p0, align=8)
     g = builder.fsub(_const(1.0), builder.fmul(t, t))  # tanh' = 1 - tanh^2
     with cgutils.for_range(builder, builder.sub(nl, ir.Constant(_I64, 1))) as loop:
-        row = builder.add(loop.index, ir.Constant(_I64, 1))
+        row = builder.add(r0, builder.add(loop.index, ir.Constant(_I64, 1)))
         pk = builder.bitcast(builder.gep(hp, [builder.add(builder.mul(row, hsh[1]), o)]),
                              _V.as_pointer())
         builder.store(builder.fmul(builder.load(pk, align=8), g), pk, align=8)
@@ -226,13 +227,14 @@ def _activate8_codegen(context, builder, sig, args):
 
 
 @intrinsic
-def activate8(typingctx, h, o, nl):
-    """h[0, o:o+8] <- tanh(h[0, o:o+8]) and h[1:nl, o:o+8] *= 1 - tanh^2 (the value lane and
-    the direction lanes of ``_mlp_kernels``), h C-contiguous float64 (lanes, units)."""
+def activate8(typingctx, h, o, r0, nl):
+    """h[r0, o:o+8] <- tanh(h[r0, o:o+8]) and h[r0+1:r0+nl, o:o+8] *= 1 - tanh^2 (one
+    evaluation's value lane and its direction lanes in ``_mlp_kernels``), h C-contiguous
+    float64 (lanes, units)."""
     if not (isinstance(h, types.Array) and h.ndim == 2 and h.layout == "C"
             and h.dtype == types.float64):
         return None
-    return types.void(h, types.intp, types.intp), _activate8_codegen
+    return types.void(h, types.intp, types.intp, types.intp), _activate8_codegen
 
 
 # --- arrays without a reference count ---------------------------------------------------------

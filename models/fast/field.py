@@ -22,7 +22,7 @@ import torch
 from ..manifolds import SPD, Euclidean, Manifold, Product, Sphere
 from ..rsds import RSDS, EuclideanFlow
 from ._field_kernels import normalise_batch, velocity_batch
-from ._layout_kernels import pack, work_size
+from ._layout_kernels import group_size, pack, work_size
 from ._manifold_kernels import EUCLID, SPDN, SPHERE
 from ._manifold_kernels import SPD as SPD_FACTOR
 
@@ -98,9 +98,13 @@ class FastField:
     """The compiled velocity field of one model: ``velocity(x (N, n)) -> (N, n)``.
 
     Thread-safe: the kernel releases the GIL, and each calling thread gets its own work
-    buffers (allocated on its first call, then reused: no query allocates beyond its output)."""
+    buffers (allocated on its first call, then reused: no query allocates beyond its output).
 
-    def __init__(self, model):
+    ``group``: how many states of a batch run through psi in lock step, their MLP evaluations
+    in one pass (``_layout_kernels.group_size`` by default); any group gives the same result
+    bit for bit, only the speed differs."""
+
+    def __init__(self, model, group: int | None = None):
         if type(model) not in (RSDS, EuclideanFlow):
             raise ValueError(f"the fast path supports RSDS and EuclideanFlow models, got "
                              f"{type(model).__name__}")
@@ -124,9 +128,14 @@ class FastField:
         charts = (int(hp["n_charts"]), int(hp["steps_per_chart"]), _SOLVERS[hp["solver"]])
         self.attractor = attractor
         project = bool(isinstance(model, RSDS) or model.projected)
+        if group is None:
+            group = group_size(int(fdim.sum()))
+        if not (isinstance(group, int) and group >= 1):
+            raise ValueError(f"group must be a positive int, got {group!r}")
+        self.group = group
         self._fp, self._ip, y_slot = pack(self.ambient_dim, flay, fdim, model.eta is not None,
                                           _network(model), charts, attractor, magnitude, olay,
-                                          project)
+                                          project, group)
         self._work_size = work_size(self._ip)
         self._local = threading.local()  # one work buffer per calling thread
         # y* = psi(x*) by this kernel (a first call that also compiles or loads it), so that

@@ -217,3 +217,42 @@ def test_velocity_into_reuses_buffers_and_matches_velocity():
         o, y = out[:1], ys[:1]
         fast.velocity_into(np.ascontiguousarray(part), o, y)
         np.testing.assert_array_equal(o, fast.velocity(part))
+
+
+@pytest.mark.parametrize("name", ["rsds-S2-w32", "rsds-R3xS3-w16", "rk4-S2",
+                                  "projected_euclidean_flow-R3xS3"])
+def test_groups_of_states_change_no_bit(name):
+    """A batch runs through psi in groups of states that share each MLP pass: every group size,
+    with a last group shorter than the others, gives the one-state-at-a-time result exactly,
+    also with a non-finite state among them (the same error, or the same NaN row: states from
+    outside are checked before, by ``normalise_into``)."""
+    builds = dict(CASES)
+    builds["rk4-S2"] = lambda: RSDS(S2, ATTRACTORS["S2"], {"width": 16, "solver": "rk4",
+                                                           "n_charts": 2}, seed=8)
+    model = trained_looking(builds[name](), seed=31)
+    x = states(model.manifold, model.attractor, seed=32, n_uniform=96)  # 137 states
+    alone = FastField(model, group=1)
+    want = alone.velocity(x)
+    default = FastField(model)
+    assert default.group > 1
+    for group in (2, 3, default.group, 200):
+        np.testing.assert_array_equal(FastField(model, group=group).velocity(x), want)
+    np.testing.assert_array_equal(default.velocity(x), want)
+    bad = x.copy()
+    bad[9, 0] = np.nan
+    alone_bad, default_bad = _outcome(alone, bad), _outcome(default, bad)
+    assert alone_bad[0] == default_bad[0]
+    if alone_bad[0] == "error":
+        assert alone_bad[1] == default_bad[1] and alone_bad[1].startswith("state 9:")
+    else:
+        np.testing.assert_array_equal(default_bad[1], alone_bad[1])
+        assert np.isnan(alone_bad[1][9]).all() and np.isfinite(np.delete(alone_bad[1], 9, 0)).all()
+    with pytest.raises(ValueError, match="group must be a positive int"):
+        FastField(model, group=0)
+
+
+def _outcome(field, x):
+    try:
+        return "velocity", field.velocity(x)
+    except np.linalg.LinAlgError as err:
+        return "error", str(err)
