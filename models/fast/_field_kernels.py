@@ -85,8 +85,17 @@ def chart_fields(lay, net, g, t, src, at_centre, gw):
 
 
 @njit(cache=True, fastmath={"contract"})
-def _axpy(out, y, a, x, div):
-    """out <- y + a (x / div) over flat (1 + k) * n blocks (a state and its frame at once)."""
+def _axpy(out, y, a, x):
+    """out <- y + a x over flat (1 + k) * n blocks (a state and its frame at once)."""
+    for q in range(out.shape[0]):
+        out[q] = y[q] + a * x[q]
+
+
+@njit(cache=True, fastmath={"contract"})
+def _axpy_div(out, y, a, x, div):
+    """out <- y + a (x / div), the division as the training path has it (RK4's sum / 6).  Apart
+    from ``_axpy``: x / 1 is x exactly, but a division an element cost 5% of an Euler step on
+    R^3 x S^3 (49 elements, not vectorised)."""
     for q in range(out.shape[0]):
         out[q] = y[q] + a * (x[q] / div)
 
@@ -102,16 +111,16 @@ def _rk4_step(lay, net, g, t, hh, first, gw):
             if stage == 0:
                 flat[q, 3, :] = flat[q, 1]
             else:
-                _axpy(flat[q, 3], flat[q, 1], a, flat[q, 2], 1.0)
+                _axpy(flat[q, 3], flat[q, 1], a, flat[q, 2])
         ts = t if stage == 0 else t + a
         chart_fields(lay, net, g, ts, 3, first and stage == 0, gw)
         for q in range(g):
             if stage == 0:
                 flat[q, 4, :] = flat[q, 2]
             else:  # acc = k1 + 2 k2 + 2 k3 + k4
-                _axpy(flat[q, 4], flat[q, 4], 1.0 if stage == 3 else 2.0, flat[q, 2], 1.0)
+                _axpy(flat[q, 4], flat[q, 4], 1.0 if stage == 3 else 2.0, flat[q, 2])
     for q in range(g):
-        _axpy(flat[q, 1], flat[q, 1], hh, flat[q, 4], 6.0)
+        _axpy_div(flat[q, 1], flat[q, 1], hh, flat[q, 4], 6.0)
 
 
 @njit(cache=True)
@@ -138,7 +147,7 @@ def integrate(lay, net, charts, g, xs, s0, ex, ys, jex, gw):
             else:  # Euler: w <- w + h F_c(w, t)
                 chart_fields(lay, net, g, t, 1, j == 0, gw)
                 for q in range(g):
-                    _axpy(flat[q, 1], flat[q, 1], hh, flat[q, 2], 1.0)
+                    _axpy(flat[q, 1], flat[q, 1], hh, flat[q, 2])
         for q in range(g):  # the next chart's centre: Exp_c(w)
             y = ys[s0 + q]
             expmap_jvp(ftype, fstart, fsize, blk[q, 0, 0], blk[q, 1, 0], blk[q, 0, 1:],
