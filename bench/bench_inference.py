@@ -19,7 +19,9 @@ Models: RSDS on S^2 (width 32) and on R^3 x S^3 (width 16), the default chart me
                  lower bound), the FLOP/s this gives at the fast path's median, and the
                  machine's peak (cores x GHz x DP FLOPs per cycle from /proc/cpuinfo's flags).
   baseline       with --baseline DIR: DIR is another copy of the ``models/fast`` package,
-                 timed in the same run and interleaved with the current one; --baseline-rev
+                 timed in the same run and interleaved with the current one, call by call
+                 and in both orders ("baseline_cpu_over_fast": the median of the adjacent
+                 ratios of a batch's CPU time); --baseline-rev
                  REV makes that copy from a commit (``git show REV:models/fast/...`` into a
                  temporary directory, its ``from ..`` imports made absolute).
   velocity_into  the single-state figure without ``velocity``'s Python around the kernel
@@ -95,18 +97,42 @@ def time_calls(fn, args_list: list, repeats: int) -> list[float]:
 
 def interleaved(fast, old, singles: list, repeats: int) -> tuple[dict, dict | None]:
     """Single-state timings of the current fast path and the baseline, call by call
-    alternating, so that both see the same machine load."""
+    alternating, and which goes first alternating too (the second of a pair measured up to 10%
+    faster here), so that both see the same machine load."""
     if old is None:
         return stats_us(time_calls(fast.velocity, singles, repeats)), None
     time_calls(old.velocity, singles, 200)  # warm-up
     tf, tb = [], []
     for r in range(repeats):
-        for fn, ts in ((fast.velocity, tf), (old.velocity, tb)):
+        pair = ((fast.velocity, tf), (old.velocity, tb))
+        for fn, ts in pair if r % 2 == 0 else pair[::-1]:
             a = singles[r % len(singles)]
             t = time.perf_counter()
             fn(a)
             ts.append(time.perf_counter() - t)
     return stats_us(tf), stats_us(tb)
+
+
+def throughput_pair(fast_fn, old_fn, x, repeats: int) -> tuple[dict, dict, float]:
+    """``throughput`` of both, call by call alternating (repeats each, at least 7), and the
+    median of the adjacent ratios of CPU time (old / fast): on a noisy host the medians of two
+    separate runs can differ by more than the kernels do."""
+    reps = max(7, repeats)
+    cf, cb, wf, wb, ratios = [], [], [], [], []
+    for r in range(reps):
+        pair = ((fast_fn, cf, wf), (old_fn, cb, wb))
+        for fn, cpus, walls in pair if r % 2 == 0 else pair[::-1]:
+            c, t = time.thread_time(), time.perf_counter()
+            fn(x)
+            walls.append(time.perf_counter() - t)
+            cpus.append(time.thread_time() - c)
+        ratios.append(cb[-1] / max(cf[-1], 1e-9))
+    n = x.shape[0]
+
+    def summary(walls, cpus):
+        return {"states_per_s_wall": round(n / float(np.median(walls)), 1), "repeats": reps,
+                "states_per_s_cpu": round(n / max(float(np.median(cpus)), 1e-9), 1)}
+    return summary(wf, cf), summary(wb, cb), round(float(np.median(ratios)), 3)
 
 
 def throughput(fn, x, repeats: int, cpu: bool = True) -> dict:
@@ -252,10 +278,13 @@ def main(single_repeats: int, torch_repeats: int, cold: bool, torch_threads: int
             reps_fast = max(3, min(1000, 20_000 // n))
             reps_slow = max(2, min(torch_repeats, 200 // n))
             xt = torch.from_numpy(xb)
-            thr[name][f"N={n}"] = {"fast": throughput(fast.velocity, xb, reps_fast),
-                                   "training_path": throughput(slow, xt, reps_slow)}
-            if old is not None:
-                thr[name][f"N={n}"]["baseline"] = throughput(old.velocity, xb, reps_fast)
+            row = {"training_path": throughput(slow, xt, reps_slow)}
+            if old is None:
+                row["fast"] = throughput(fast.velocity, xb, reps_fast)
+            else:
+                row["fast"], row["baseline"], row["baseline_cpu_over_fast"] = throughput_pair(
+                    fast.velocity, old.velocity, xb, reps_fast)
+            thr[name][f"N={n}"] = row
             if n == BATCH_SIZES[-1] and (os.cpu_count() or 1) > 1:
                 thr[name][f"N={n}"]["fast_threads2"] = throughput(
                     lambda a, fast=fast: fast.velocity(a, threads=2), xb, reps_fast, cpu=False)

@@ -22,10 +22,10 @@ from ._mlp_kernels import padded
 # centres, OF, project, the chart-step cache's row width, the group size G; then the layouts
 # (flow: ftype, fstart, fsize, fdim; magnitude and output: ftype, fstart, fsize)
 _HEADER = 17
-# MLP lanes a group of states fills (9 states on S^2, 4 on R^3 x S^3, 7 on SPD(2)): one MLP
-# pass over 12 lanes cost about 1.1x one over S^2's 3, and whole batches gained up to about 24
-# lanes on S^2 and 28-42 on R^3 x S^3, no more beyond (docs/performance.md, "Groups of states")
-GROUP_LANES = 28
+# MLP lanes a group of states fills (14 states on S^2, 6 on R^3 x S^3, 10 on SPD(2)): batches
+# gained with the group up to about 40 lanes, little beyond (bench/bench_groups.py;
+# docs/performance.md, "Groups of states")
+GROUP_LANES = 42
 
 
 def group_size(d: int) -> int:
