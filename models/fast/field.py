@@ -4,10 +4,11 @@ The fast path is a snapshot of the model's weights (the spectral-norm-capped eff
 weights, the RBF centres, widths and weights, y* = psi(x*)) handed to one compiled numba
 kernel (``_field_kernels.velocity_batch``; the manifold verbs in ``_manifold_kernels``,
 SPD(2)'s in ``_spd_kernels``, SPD(n)'s in ``_spdn_kernels``, the MLP in ``_mlp_kernels``)
-that runs the training path's maths state by state: the same charts, Euler/RK4 steps, exact
-differential along the tangent frame, d x d pullback solve, magnitude, goal factor and
-projection.  It agrees with ``model.velocity`` to float64 rounding (tested to 1e-9); it does
-not follow later changes to the model's weights: compile again after training.
+that runs the training path's maths for each state (a batch in groups of states that share
+each MLP pass): the same charts, Euler/RK4 steps, exact differential along the tangent frame,
+d x d pullback solve, magnitude, goal factor and projection.  It agrees with
+``model.velocity`` to float64 rounding (tested to 1e-9); it does not follow later changes to
+the model's weights: compile again after training.
 """
 
 from __future__ import annotations
