@@ -9,8 +9,8 @@ the time per state and step: the whole chart-field evaluation (``chart_fields``)
 its Jacobian (``mlp_jvp``), Exp with its frame, the output projection, the chart velocity, and
 the Euler sum; for a group of one and for the default group size.  Also one hidden layer's
 product alone (``dense``, width x width over the group's lanes) against the multiply-adds the
-core could do in that time (``bench_inference.peak_gflops``: the clock in /proc/cpuinfo, two
-FMA pipes).
+core could do in that time (``bench_inference.peak_gflops``: two FMA pipes at the clock in
+/proc/cpuinfo, which is the nominal one: above 1 where the core runs faster, as boost does).
 The pieces see the group's work arrays as ``velocity_batch`` carves them, with w a small
 tangent step so that every branch is the one of a step inside a chart.
 """
@@ -125,7 +125,7 @@ def main(calls: int, rounds: int) -> dict:
             # the layer's multiply-adds against the core's (half its FLOPs a cycle) in that time
             fmas = width * width * lanes
             cycles = parts["dense_layer"] * peak["ghz"]
-            parts["dense_fraction_of_peak"] = round(
+            parts["dense_fraction_of_nominal_peak"] = round(
                 fmas / (cycles * peak["dp_flops_per_cycle"] / 2), 3) \
                 if math.isfinite(cycles) else None
             row[f"group_{group}"] = {"lanes": lanes, **parts}
