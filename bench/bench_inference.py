@@ -97,7 +97,7 @@ def time_calls(fn, args_list: list, repeats: int) -> list[float]:
 
 def interleaved(fast, old, singles: list, repeats: int) -> tuple[dict, dict | None]:
     """Single-state timings of the current fast path and the baseline, call by call
-    alternating, and which goes first alternating too (the second of a pair measured up to 10%
+    alternating, and which goes first alternating too (the second of a pair measured up to 6%
     faster here), so that both see the same machine load."""
     if old is None:
         return stats_us(time_calls(fast.velocity, singles, repeats)), None
