@@ -9,6 +9,7 @@ from typing import Any
 import torch
 
 from ._checks import Check, boolean, int_in, number_in, one_of, optional
+from .far_field import FAR_TARGETS
 from .rsds import HYPER_SCHEMA, MODEL_KINDS, REAL_HYPER
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -109,6 +110,10 @@ class TrainSettings:
         None, optional(number_in(0, 100.0)),
         "distance from the demonstrations beyond which the far-field prior acts, fully at "
         "twice it (None: 5% of the data extent)", real=True)
+    far_target: str = _setting(
+        "goal", one_of(FAR_TARGETS),
+        "what the far-field prior asks for: goal, the goal's direction beyond far_radius; "
+        "demos, the nearest demonstration sample's direction, within 4 far_radius of the data")
     speed_weight: float = _setting(
         0.0, number_in(0, 1000.0, open_low=False),
         "weight of the speed loss (the field's speed against the demonstrated speed, sample by "

@@ -33,7 +33,7 @@ __all__ = ["TrainSettings", "train", "validate_demos", "common_goal", "LIBRARY_V
 LIBRARY_VERSION = "0.1.0"
 # the settings of the terms beside the velocity MSE, recorded in every model's metadata
 _LOSS_TERM_SETTINGS = ("rollout_weight", "rollout_horizon", "rollout_start", "far_weight",
-                       "far_radius", "speed_weight")
+                       "far_radius", "far_target", "speed_weight")
 
 
 # --- training ---------------------------------------------------------------------------------
@@ -91,7 +91,7 @@ def _train(demos, manifold: Manifold, s: TrainSettings, progress, callback, vali
         radius = s.far_radius if s.far_radius is not None else 0.05 * extent
         far = far_field_points(manifold, xs, model.attractor.detach(), n=_FAR_POINTS,
                                radius=radius, goal_radius=model.hyper["goal_radius"],
-                               generator=g)
+                               generator=g, vs=vs, target=s.far_target)
     with compiled_steps(s.compile_steps):
         history, stopped, parts, rollbacks = _fit(model, xs, vs, windows, far, s, progress,
                                                   callback)

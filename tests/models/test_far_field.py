@@ -44,7 +44,28 @@ def test_points_weigh_by_their_distance_from_the_data_and_not_near_the_goal():
     assert torch.all(far.weights[beyond & goal_far] == 1)
     at_goal = far.points.norm(dim=1) <= 0.1
     assert at_goal.any() and torch.all(far.weights[at_goal] == 0)
-    assert torch.allclose(far.to_goal.norm(dim=1), torch.ones(256, dtype=torch.float64))
+    assert torch.allclose(far.target.norm(dim=1), torch.ones(256, dtype=torch.float64))
+
+
+def test_the_demos_target_asks_for_the_nearest_samples_direction():
+    demos = _spiral_demos()
+    xs = torch.cat([x for x, _ in demos])
+    vs = torch.cat([v for _, v in demos])
+    far = far_field_points(R2, xs, GOAL, n=256, radius=0.05, goal_radius=0.05,
+                           generator=torch.Generator().manual_seed(3), vs=vs, target="demos")
+    d_data, nearest = torch.cdist(far.points, xs).min(dim=1)
+    along = vs[nearest] / vs[nearest].norm(dim=1, keepdim=True).clamp_min(1e-300)
+    counted = (vs[nearest].norm(dim=1) > 0) & (far.points.norm(dim=1) > 0.1)
+    assert (counted & (d_data <= 0.05)).sum() > 10 and (counted & (d_data >= 0.1)).sum() > 10
+    assert torch.allclose(far.target[counted], along[counted], atol=1e-12)  # inside the tube too
+    assert torch.all(far.weights[counted] == 1)
+    at_rest = vs[nearest].norm(dim=1) == 0  # each spiral's last sample
+    assert at_rest.any() and torch.all(far.weights[at_rest] == 0)
+    at_goal = far.points.norm(dim=1) <= 0.1
+    assert torch.all(far.weights[at_goal] == 0)
+    with pytest.raises(ValueError, match="far-field target"):
+        far_field_points(R2, xs, GOAL, n=8, radius=0.05, goal_radius=0.05,
+                         generator=torch.Generator(), vs=vs, target="nearest")
 
 
 @pytest.mark.parametrize("manifold, goal", [
@@ -72,7 +93,25 @@ def test_training_with_the_prior_heads_for_the_goal_away_from_the_demonstrations
     assert losses[10.0] < 0.5 * losses[0.0]
 
 
-@pytest.mark.parametrize("field, value", [("far_weight", -1.0), ("far_radius", 0.0)])
+def test_training_with_the_demos_target_fits_it():
+    demos = _spiral_demos(n=1)  # one: its directions around it are consistent
+    xs = torch.cat([x for x, _ in demos])
+    vs = torch.cat([v for _, v in demos])
+    far = far_field_points(R2, xs, GOAL, n=256, radius=0.1, goal_radius=0.05,
+                           generator=torch.Generator().manual_seed(7), vs=vs, target="demos")
+    losses = {}
+    for weight in (0.0, 10.0):
+        model = train(demos, R2, epochs=40, lr=1e-2, lr_decay_epoch=0, far_weight=weight,
+                      far_radius=0.1, far_target="demos", progress=False)
+        losses[weight] = far_field_loss(model, far, 1.0).item()
+        assert model.metadata["far_target"] == "demos"
+    # the nearest sample's direction jumps between samples, which no field matches exactly:
+    # about half the loss is reachable in 40 epochs (0.0045 against 0.0088)
+    assert losses[10.0] < 0.7 * losses[0.0]
+
+
+@pytest.mark.parametrize("field, value", [("far_weight", -1.0), ("far_radius", 0.0),
+                                          ("far_target", "nearest")])
 def test_bad_far_field_settings_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         TrainSettings(**{field: value})
