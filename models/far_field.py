@@ -62,6 +62,9 @@ def far_field_points(manifold: Manifold, xs: torch.Tensor, goal: torch.Tensor, *
     get weight 0."""
     if target not in FAR_TARGETS:
         raise ValueError(f"far-field target {target!r}: one of {FAR_TARGETS}")
+    if target == "demos" and (vs is None or vs.shape != xs.shape):
+        raise ValueError("far-field target 'demos' needs the demonstrated velocities, one a "
+                         "sample")
     dtype = xs.dtype
     base = xs[torch.randint(0, xs.shape[0], (n,), generator=generator)]
     u = manifold.proju(base, torch.randn(base.shape, generator=generator, dtype=dtype))

@@ -66,6 +66,9 @@ def test_the_demos_target_asks_for_the_nearest_samples_direction():
     with pytest.raises(ValueError, match="far-field target"):
         far_field_points(R2, xs, GOAL, n=8, radius=0.05, goal_radius=0.05,
                          generator=torch.Generator(), vs=vs, target="nearest")
+    with pytest.raises(ValueError, match="velocities"):
+        far_field_points(R2, xs, GOAL, n=8, radius=0.05, goal_radius=0.05,
+                         generator=torch.Generator(), target="demos")
 
 
 @pytest.mark.parametrize("manifold, goal", [
