@@ -71,6 +71,23 @@ def test_the_demos_target_asks_for_the_nearest_samples_direction():
                          generator=torch.Generator(), target="demos")
 
 
+def test_the_demos_target_is_tangent_at_its_points_on_the_sphere():
+    s2 = Sphere(2)
+    goal = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    g = torch.Generator().manual_seed(2)
+    xs = s2.random_uniform(40, generator=g, dtype=torch.float64, center=goal, radius=1.0)
+    vs = s2.proju(xs, torch.randn(xs.shape, generator=g, dtype=torch.float64))
+    far = far_field_points(s2, xs, goal, n=64, radius=0.1, goal_radius=0.05, generator=g, vs=vs,
+                           target="demos")
+    assert torch.allclose(far.points.norm(dim=1), torch.ones(64, dtype=torch.float64))
+    assert (far.target * far.points).sum(-1).abs().max() < 1e-12
+    assert torch.allclose(far.target.norm(dim=1), torch.ones(64, dtype=torch.float64))
+    _, nearest = s2.dist(far.points.unsqueeze(1), xs.unsqueeze(0)).min(dim=1)
+    back = s2.transp(far.points, xs[nearest], far.target)  # transported back: the sample's own
+    cos = (back * vs[nearest]).sum(-1) / vs[nearest].norm(dim=1)
+    assert torch.allclose(cos, torch.ones(64, dtype=torch.float64), atol=1e-10)
+
+
 @pytest.mark.parametrize("manifold, goal", [
     (R2, GOAL), (Sphere(2), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))])
 def test_the_geodesic_field_has_no_far_field_loss(manifold, goal):
@@ -97,7 +114,7 @@ def test_training_with_the_prior_heads_for_the_goal_away_from_the_demonstrations
 
 
 def test_training_with_the_demos_target_fits_it():
-    demos = _spiral_demos(n=1)  # one: its directions around it are consistent
+    demos = _spiral_demos(n=1)  # one spiral: no two demonstrations disagree near each other
     xs = torch.cat([x for x, _ in demos])
     vs = torch.cat([v for _, v in demos])
     far = far_field_points(R2, xs, GOAL, n=256, radius=0.1, goal_radius=0.05,
@@ -108,8 +125,8 @@ def test_training_with_the_demos_target_fits_it():
                       far_radius=0.1, far_target="demos", progress=False)
         losses[weight] = far_field_loss(model, far, 1.0).item()
         assert model.metadata["far_target"] == "demos"
-    # the nearest sample's direction jumps between samples, which no field matches exactly:
-    # about half the loss is reachable in 40 epochs (0.0045 against 0.0088)
+    # the nearest sample's direction still jumps from sample to sample, which no smooth field
+    # matches exactly: about half of the loss goes in 40 epochs (0.0045 against 0.0088)
     assert losses[10.0] < 0.7 * losses[0.0]
 
 
