@@ -22,9 +22,9 @@ velocity MSE, so that a weight of 1 puts the two on one scale.
 
 The other target, ``demos``: the same points ask for the direction of their nearest
 demonstration sample, transported to them, inside the tube too.  Why: the held-out
-demonstrations of LASA lie beside the training ones (29 of the 30 within 1.7 ``radius``), and a path
-started there should run beside them; the goal's direction pulled those paths off the shape
-where it curves away from the goal (issue 15, docs/results.md).
+demonstrations of LASA lie beside the training ones (on 29 of the 30 shapes within 1.7
+``radius``), and a path started there should run beside them; the goal's direction pulled
+those paths off the shape where it curves away from the goal (issue 15, docs/results.md).
 """
 
 from __future__ import annotations
