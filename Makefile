@@ -30,8 +30,12 @@ browser:
 compiler:
 	@command -v g++ >/dev/null || (apt-get update -qq && apt-get install -y -qq g++ >/dev/null)
 
+# Two workers (pytest-xdist), a test file each at a time: the suite's tests mostly wait on
+# processes they start, so two in parallel take about half the time on 2 cores. TEST_WORKERS=0
+# runs it in one process.
+TEST_WORKERS ?= 2
 test: $(STAMP) browser compiler
-	MPLBACKEND=Agg $(PY) -m pytest
+	MPLBACKEND=Agg $(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py
