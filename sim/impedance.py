@@ -1,4 +1,4 @@
-"""Cartesian impedance control of the tool frame, in joint torques. Pure numpy.
+"""Cartesian impedance control of the tool frame, in joint torques.
 
     F    = Λ a_ref - K e_pose - D (J dq - twist_ref)          (6,) tool wrench, world frame
     Λ    = (J M^-1 J^T)^-1                                    Cartesian inertia at the tool
@@ -16,6 +16,9 @@ the Cartesian inertia (Λ a_ref; the J̇ q̇ term is neglected, being second ord
 and damping shaped by Λ (the "factorization design" of Albu-Schäffer et al. 2003), because the
 Panda's apparent mass at the tool differs several-fold between directions and constant
 damping gains leave some of them underdamped (a rotation step overshot by 30 %).
+
+The law runs compiled (`sim._impedance_kernel`, numba): in numpy its forty small operations
+cost more than the physics step.
 """
 
 from __future__ import annotations
@@ -23,9 +26,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
 
-from . import quaternion as quat
+from . import _impedance_kernel as _kernel
 from .world import JOINT_TORQUE_LIMITS, JOINT_TORQUE_RATE_LIMIT, RobotState
 
 __all__ = ["Gains", "CartesianImpedance"]
@@ -33,20 +35,10 @@ __all__ = ["Gains", "CartesianImpedance"]
 _NULLSPACE_DAMPING = 1e-6  # m^2, added to the diagonal of J J^T
 
 
-# LAPACK directly: numpy.linalg's checks and conversions cost 3-4x the 7x7 arithmetic itself,
-# every tick (solve 9 us -> 2 us, eigh 14 us -> 7 us). Both matrices are symmetric positive
-# definite (a mass matrix; J M^-1 J^T and J J^T plus a damping); numpy's general routines
-# answer where LAPACK reports otherwise (never seen: they raise with the reason).
-def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a^-1 b for a symmetric positive definite a (Cholesky)."""
-    _, x, info = lapack.dposv(a, b)
-    return x if info == 0 else np.linalg.solve(a, b)
-
-
-def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues (ascending) and orthonormal eigenvectors (columns) of a symmetric a."""
-    w, v, info = lapack.dsyevd(a)
-    return (w, v) if info == 0 else np.linalg.eigh(a)
+def _contiguous(a) -> np.ndarray:
+    """a as a C-contiguous float64 array (itself when it is one already): the compiled law
+    takes one layout, so it is compiled once (the measured Jacobian is a column slice)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -94,7 +86,7 @@ class CartesianImpedance:
         self.max_torque_step = float(torque_rate_limit) * time_step  # Nm per tick
         self._k = np.repeat([gains.translational_stiffness, gains.rotational_stiffness], 3)
         self._sqrt_k = np.sqrt(self._k)
-        self._eye7 = np.eye(7)
+        self._zero6 = np.zeros(6)
         self._error = np.zeros(6)
         self.torques = np.zeros(7)
         self.acceleration_feedforward = True
@@ -120,36 +112,19 @@ class CartesianImpedance:
     def law(self, state: RobotState, ref_position: np.ndarray, ref_orientation: np.ndarray,
             ref_twist: np.ndarray, ref_acceleration: np.ndarray | None = None) -> np.ndarray:
         """The torque law (7,) Nm of `command`, before the Panda's rate limit and saturation."""
-        e = self._error
-        e[:3] = state.tool_position - ref_position
-        q = state.tool_orientation
-        # q ⊗ q_ref^*: the world-frame rotation from the reference to the tool.
-        e[3:] = quat.to_rotation_vector(quat.multiply(q, quat.conjugate(ref_orientation)))
-        jac = state.jacobian
-        jt = jac.T
-        lam_inv = jac @ _spd_solve(state.mass_matrix, jt)  # J M^-1 J^T = Λ^-1
-        lam_inv.flat[::7] += _NULLSPACE_DAMPING  # bounds Λ at singularities
-        w, v = _eigh(lam_inv)
-        sqrt_lam = (v / np.sqrt(w)) @ v.T  # Λ^½
-        ks = self._sqrt_k
-        damping = self.gains.damping_ratio * (sqrt_lam * ks + ks[:, None] * sqrt_lam)
-        wrench = -self._k * e - damping @ (state.tool_twist - ref_twist)
-        if ref_acceleration is not None and self.acceleration_feedforward:
-            wrench += (v / w) @ (v.T @ ref_acceleration)  # Λ a_ref
-        # J^T pinv(J^T) = J^T (J J^T)^-1 J; the tiny damping keeps it defined at singularities.
-        jjt = jac @ jt
-        jjt.flat[::7] += _NULLSPACE_DAMPING
-        null = self._eye7 - jt @ _spd_solve(jjt, jac)
         g = self.gains
-        dq = state.joint_velocities
-        posture = g.nullspace_stiffness * (self.home_joints - state.joint_positions) \
-            - g.nullspace_damping * dq
-        return jt @ wrench + null @ posture + state.bias_torques
+        acc = ref_acceleration is not None and self.acceleration_feedforward
+        f64 = _contiguous
+        return _kernel.law(
+            self._error, f64(state.tool_position), f64(state.tool_orientation), f64(ref_position),
+            f64(ref_orientation), f64(state.jacobian), f64(state.mass_matrix),
+            f64(state.tool_twist), f64(ref_twist), f64(ref_acceleration) if acc else self._zero6,
+            acc, self._k, self._sqrt_k, float(g.damping_ratio), float(g.nullspace_stiffness),
+            float(g.nullspace_damping), _NULLSPACE_DAMPING, self.home_joints,
+            f64(state.joint_positions), f64(state.joint_velocities), f64(state.bias_torques))
 
     def limit(self, tau: np.ndarray) -> np.ndarray:
         """`tau` (7,) Nm rate-limited from the last command and saturated; kept as the last."""
-        step = self.max_torque_step
-        tau = np.clip(tau, self.torques - step, self.torques + step)
-        np.clip(tau, -self.torque_limits, self.torque_limits, out=tau)
-        self.torques = tau
-        return tau
+        self.torques = _kernel.limit(_contiguous(tau), self.torques, self.max_torque_step,
+                                     self.torque_limits)
+        return self.torques

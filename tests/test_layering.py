@@ -25,7 +25,7 @@ OURS = {"apps", "clients", "models", "protocol", "realtime", "services", "sim", 
 # package -> (our packages it may import, third-party packages it must not import)
 RULES: dict[str, tuple[set[str], set[str]]] = {
     "models": (set(), {"zenoh", "pybullet", "ruckig"}),
-    "sim": (set(), {"zenoh", "torch", "numba"}),
+    "sim": (set(), {"zenoh", "torch"}),
     "skills": ({"models"}, {"zenoh", "pybullet"}),
     "protocol": (set(), {"torch", "pybullet", "numba"}),
     "realtime": (set(), {"torch", "pybullet", "numba", "zenoh", "numpy"}),

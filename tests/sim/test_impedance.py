@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -104,3 +106,76 @@ def test_custom_gains_are_used(robot):
     soft = Robot(robot.sim, gains=Gains(translational_stiffness=300.0, damping_ratio=0.7))
     assert soft.controller.gains.translational_stiffness == 300.0
     robot.reset()
+
+
+def _law_in_numpy(ctrl, state, ref_position, ref_orientation, ref_twist, ref_acceleration):
+    """The law of sim/impedance.py's docstring written out in numpy, as it ran before it was
+    compiled: the reference the compiled law must equal."""
+    g = ctrl.gains
+    k = np.repeat([g.translational_stiffness, g.rotational_stiffness], 3)
+    e = np.concatenate((state.tool_position - ref_position, quat.to_rotation_vector(
+        quat.multiply(state.tool_orientation, quat.conjugate(ref_orientation)))))
+    jac = state.jacobian
+    lam_inv = jac @ np.linalg.solve(state.mass_matrix, jac.T) + 1e-6 * np.eye(6)
+    w, v = np.linalg.eigh(lam_inv)
+    sqrt_lam = (v / np.sqrt(w)) @ v.T
+    ks = np.sqrt(k)
+    damping = g.damping_ratio * (sqrt_lam * ks + ks[:, None] * sqrt_lam)
+    wrench = -k * e - damping @ (state.tool_twist - ref_twist)
+    if ref_acceleration is not None:
+        wrench += np.linalg.inv(lam_inv) @ ref_acceleration
+    null = np.eye(7) - jac.T @ np.linalg.solve(jac @ jac.T + 1e-6 * np.eye(6), jac)
+    posture = g.nullspace_stiffness * (ctrl.home_joints - state.joint_positions) \
+        - g.nullspace_damping * state.joint_velocities
+    return jac.T @ wrench + null @ posture + state.bias_torques, e
+
+
+def test_the_compiled_law_is_the_law_in_numpy(robot):
+    """Along a real run (measured states, Ruckig references, with and without the acceleration
+    feed-forward) and on random states far from any the robot reaches, including a mass matrix
+    that is not positive definite (the compiled Cholesky gives way to a general solve)."""
+    robot.reset()
+    ctrl = robot.controller
+    rng = np.random.default_rng(5)
+    twist = np.array([0.2, -0.1, 0.1, 0.5, 0.0, -0.3])
+    cases = []
+    for k in range(400):
+        robot.tick(twist if k < 200 else -twist)
+        if k % 20 == 0:
+            r = robot.reference
+            cases.append((robot.state, r.position, r.orientation, r.twist, r.acceleration))
+    for _ in range(20):
+        a = rng.normal(size=(7, 7))
+        state = replace(robot.state, jacobian=rng.normal(size=(6, 7)),
+                        mass_matrix=a @ a.T + 0.1 * np.eye(7),
+                        tool_twist=rng.normal(size=6), joint_velocities=rng.normal(size=7))
+        cases.append((state, rng.normal(size=3), quat.normalize(rng.normal(size=4)),
+                      rng.normal(size=6), rng.normal(size=6)))
+    # invertible, not SPD; the joint it makes negative moves no part of the tool (its column of
+    # J is zero), so that J M^-1 J^T stays positive definite and the law finite
+    indefinite = np.diag([1.0, 2.0, -0.5, 1.0, 3.0, 1.0, 2.0])
+    jac = rng.normal(size=(6, 7))
+    jac[:, 2] = 0.0
+    cases.append((replace(robot.state, mass_matrix=indefinite, jacobian=jac), *cases[-1][1:]))
+    for state, *ref in cases:
+        for acc in (ref[3], None):
+            tau = ctrl.law(state, *ref[:3], acc)
+            expected, error = _law_in_numpy(ctrl, state, *ref[:3], acc)
+            assert np.all(np.isfinite(expected))
+            scale = max(1.0, np.max(np.abs(expected)))
+            assert np.max(np.abs(tau - expected)) <= 1e-9 * scale
+            assert np.allclose(ctrl.last_error, error, rtol=0, atol=1e-12)
+
+
+def test_the_compiled_limit_is_np_clip(robot):
+    ctrl = robot.controller
+    rng = np.random.default_rng(6)
+    step, limits = ctrl.max_torque_step, ctrl.torque_limits
+    for _ in range(200):
+        last = rng.uniform(-1.2, 1.2, 7) * limits
+        tau = last + rng.normal(scale=3.0, size=7)
+        tau[rng.integers(7)] = rng.choice([np.nan, 1e9, -1e9, tau[0]])
+        expected = np.clip(np.clip(tau, last - step, last + step), -limits, limits)
+        ctrl.torques = last
+        got = ctrl.limit(tau)
+        assert np.array_equal(got, expected, equal_nan=True) and ctrl.torques is got
