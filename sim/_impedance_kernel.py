@@ -2,11 +2,12 @@
 temporaries.
 
 Why: the law is some forty numpy operations on 6- and 7-vectors and 6 x 7 matrices. Each costs
-about a microsecond of dispatch and allocation for a few dozen flops, so the law took 90 us a
-tick, more than the physics step (docs/performance.md, "The simulator's own tick"). Here the
-same formulas run as plain loops. The eigendecomposition stays LAPACK's `dsyevd` (numba's
-`eigh`, as before); the two SPD solves are Cholesky factorisations written out (7 x 7 and
-6 x 6), with LAPACK's general solve where a matrix is not numerically positive definite.
+about a microsecond of dispatch and allocation for a few dozen flops, so the law took 54-96 us
+a tick (13-16 us here), more than the physics step (docs/performance.md, "The simulator's own
+tick"). Here the same formulas run as plain loops. The eigendecomposition stays LAPACK's
+`dsyevd` (numba's `eigh`, as before); the two SPD solves are Cholesky factorisations written
+out (7 x 7 and 6 x 6), with LAPACK's general solve where a matrix is not numerically positive
+definite.
 `tests/sim/test_impedance.py` checks it against the formulas in numpy.
 """
 
@@ -62,6 +63,21 @@ def _spd_solve(a, b):
 
 
 @njit(cache=True)
+def _product_plus_eps(a, b, eps):
+    """a b + eps I for a (n x m), b (m x n)."""
+    n, m = a.shape
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(m):
+                s += a[i, k] * b[k, j]
+            out[i, j] = s
+        out[i, i] += eps
+    return out
+
+
+@njit(cache=True)
 def _rotation_error(q, r, out):
     """out[3:6] = Log(q ⊗ r^*), the world-frame rotation vector from r to q (sim.quaternion)."""
     ax, ay, az, aw = q[0], q[1], q[2], q[3]
@@ -90,14 +106,7 @@ def law(error, tool_position, tool_orientation, ref_position, ref_orientation, j
     _rotation_error(tool_orientation, ref_orientation, error)
     jt = np.ascontiguousarray(jac.T)
     x = _spd_solve(mass, jt)  # M^-1 J^T
-    lam_inv = np.empty((n6, n6))  # J M^-1 J^T + eps I = Λ^-1
-    for i in range(n6):
-        for j in range(n6):
-            s = 0.0
-            for k in range(n7):
-                s += jac[i, k] * x[k, j]
-            lam_inv[i, j] = s
-        lam_inv[i, i] += nullspace_regulariser
+    lam_inv = _product_plus_eps(jac, x, nullspace_regulariser)  # J M^-1 J^T + eps I = Λ^-1
     w, v = np.linalg.eigh(lam_inv)
     rel = np.empty(n6)  # the twist error J dq - twist_ref
     for i in range(n6):
@@ -124,14 +133,7 @@ def law(error, tool_position, tool_orientation, ref_position, ref_orientation, j
             for k in range(n6):
                 s += v[i, k] * va[k]
             wrench[i] += s
-    jjt = np.empty((n6, n6))  # J J^T + eps I
-    for i in range(n6):
-        for j in range(n6):
-            s = 0.0
-            for k in range(n7):
-                s += jac[i, k] * jac[j, k]
-            jjt[i, j] = s
-        jjt[i, i] += nullspace_regulariser
+    jjt = _product_plus_eps(jac, jt, nullspace_regulariser)  # J J^T + eps I
     y = _spd_solve(jjt, np.ascontiguousarray(jac))  # (J J^T)^-1 J
     posture = np.empty(n7)
     for i in range(n7):
