@@ -1,7 +1,7 @@
-"""The impedance law of `sim.impedance` compiled with numba: one call a tick, no numpy
-temporaries.
+"""The impedance law of `sim.impedance` compiled with numba: one call a tick in place of some
+forty numpy operations.
 
-Why: the law is some forty numpy operations on 6- and 7-vectors and 6 x 7 matrices. Each costs
+Why: those operations work on 6- and 7-vectors and 6 x 7 matrices. Each costs
 about a microsecond of dispatch and allocation for a few dozen flops, so the law took 54-96 us
 a tick (13-16 us here), more than the physics step (docs/performance.md, "The simulator's own
 tick"). Here the same formulas run as plain loops. The eigendecomposition stays LAPACK's
