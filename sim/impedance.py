@@ -32,7 +32,9 @@ from .world import JOINT_TORQUE_LIMITS, JOINT_TORQUE_RATE_LIMIT, RobotState
 
 __all__ = ["Gains", "CartesianImpedance"]
 
-_NULLSPACE_DAMPING = 1e-6  # m^2, added to the diagonal of J J^T
+# added to the diagonals of J M^-1 J^T and J J^T: it bounds Λ and keeps the nullspace
+# projector J^T (J J^T)^-1 J defined at singularities
+_NULLSPACE_DAMPING = 1e-6  # m^2
 
 
 def _contiguous(a) -> np.ndarray:
