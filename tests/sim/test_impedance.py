@@ -165,6 +165,7 @@ def test_the_compiled_law_is_the_law_in_numpy(robot):
             scale = max(1.0, np.max(np.abs(expected)))
             assert np.max(np.abs(tau - expected)) <= 1e-9 * scale
             assert np.allclose(ctrl.last_error, error, rtol=0, atol=1e-12)
+    robot.reset()
 
 
 def test_the_compiled_limit_is_np_clip(robot):
@@ -179,3 +180,4 @@ def test_the_compiled_limit_is_np_clip(robot):
         ctrl.torques = last
         got = ctrl.limit(tau)
         assert np.array_equal(got, expected, equal_nan=True) and ctrl.torques is got
+    robot.reset()  # the limiter starts again from the torque that holds the robot
