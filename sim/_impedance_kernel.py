@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-_SMALL_ANGLE = 1e-8  # sim.quaternion's: below it Log uses its series
+from .quaternion import _SMALL_ANGLE  # below it Log uses its series (a compile-time constant)
 
 
 @njit(cache=True)
@@ -58,7 +58,7 @@ def _cholesky_solve(a, b, out):
 def _spd_solve(a, b):
     out = np.empty(b.shape)
     if not _cholesky_solve(a, b, out):
-        out[:, :] = np.linalg.solve(a, np.ascontiguousarray(b))
+        out[:, :] = np.linalg.solve(a, b)
     return out
 
 
@@ -99,6 +99,7 @@ def law(error, tool_position, tool_orientation, ref_position, ref_orientation, j
         damping_ratio, nullspace_stiffness, nullspace_damping, nullspace_regulariser, home,
         joints, joint_velocities, bias):
     """The torque law (7,) of `CartesianImpedance.law`; the pose error goes into ``error`` (6,).
+    Every array C-contiguous float64 (the caller's `_contiguous`: one layout, one compile).
     Each line names the formula of sim/impedance.py it computes."""
     n6, n7 = jac.shape
     for i in range(3):
@@ -134,7 +135,7 @@ def law(error, tool_position, tool_orientation, ref_position, ref_orientation, j
                 s += v[i, k] * va[k]
             wrench[i] += s
     jjt = _product_plus_eps(jac, jt, nullspace_regulariser)  # J J^T + eps I
-    y = _spd_solve(jjt, np.ascontiguousarray(jac))  # (J J^T)^-1 J
+    y = _spd_solve(jjt, jac)  # (J J^T)^-1 J
     posture = np.empty(n7)
     for i in range(n7):
         posture[i] = (nullspace_stiffness * (home[i] - joints[i])

@@ -88,6 +88,9 @@ class CartesianImpedance:
         self.max_torque_step = float(torque_rate_limit) * time_step  # Nm per tick
         self._k = np.repeat([gains.translational_stiffness, gains.rotational_stiffness], 3)
         self._sqrt_k = np.sqrt(self._k)
+        # floats for the compiled law whatever numbers the gains hold (an int is another compile)
+        self._damping = (float(gains.damping_ratio), float(gains.nullspace_stiffness),
+                         float(gains.nullspace_damping))
         self._zero6 = np.zeros(6)
         self._error = np.zeros(6)
         self.torques = np.zeros(7)
@@ -114,15 +117,13 @@ class CartesianImpedance:
     def law(self, state: RobotState, ref_position: np.ndarray, ref_orientation: np.ndarray,
             ref_twist: np.ndarray, ref_acceleration: np.ndarray | None = None) -> np.ndarray:
         """The torque law (7,) Nm of `command`, before the Panda's rate limit and saturation."""
-        g = self.gains
         acc = ref_acceleration is not None and self.acceleration_feedforward
         f64 = _contiguous
         return _kernel.law(
             self._error, f64(state.tool_position), f64(state.tool_orientation), f64(ref_position),
             f64(ref_orientation), f64(state.jacobian), f64(state.mass_matrix),
             f64(state.tool_twist), f64(ref_twist), f64(ref_acceleration) if acc else self._zero6,
-            acc, self._k, self._sqrt_k, float(g.damping_ratio), float(g.nullspace_stiffness),
-            float(g.nullspace_damping), _NULLSPACE_DAMPING, self.home_joints,
+            acc, self._k, self._sqrt_k, *self._damping, _NULLSPACE_DAMPING, self.home_joints,
             f64(state.joint_positions), f64(state.joint_velocities), f64(state.bias_torques))
 
     def limit(self, tau: np.ndarray) -> np.ndarray:
