@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
 	$(PY) -m models.fast
-	$(PY) -c 'import sim._impedance_kernel as k; k.warm_up()'
+	$(PY) -c 'import sim._impedance_kernel as k, sim._pose_kernel as p; k.warm_up(); p.warm_up()'
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -83,6 +83,7 @@ def main(argv=None) -> int:
                          "us_per_tick": float(wall / args.ticks * 1e6),
                          "loop_cpu_us_per_tick": float(cpu / args.ticks * 1e6),
                          "real_time_factor": float(args.ticks * world.time_step / wall)}
+        remote.close()
     print(json.dumps(out, indent=2))
     return 0
 

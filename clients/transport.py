@@ -8,13 +8,11 @@ still open when the client closes. `VelocityCall` reads the replies of the 1 kHz
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import zenoh
 
 from clients.errors import InvalidRequest, RequestTimeout, RSDSError, ServiceUnavailable, error_for
-from protocol import Keys, ProtocolError, decode, decode_array, encode, parse_error
+from protocol import Keys, ProtocolError, TrailingArray, decode, decode_array, encode, parse_error
 
 MAX_QUERIERS = 256  # declared queriers kept per client (one per skill and timeout in use)
 
@@ -136,26 +134,20 @@ class Transport:
 
 class VelocityCall:
     """What the velocity queries of one skill reuse (`SkillClient.velocity`): its key, and the
-    head of the last reply that was fully decoded and checked (every byte before the data).
-
-    A reply whose bytes start with that head and have its length differs from the checked
-    one only in the data of the velocities, so it is read without decoding it again: the
-    head fixes the schema version, the skill, the model version, the dtype and the shape. A
-    new model version (or shape) gives a new head, which is decoded and checked in full."""
+    reply head of the last model version decoded in full (`protocol.TrailingArray`): a reply
+    with that head is read without decoding it again; a new model version (or shape) gives a
+    new head, which is decoded and checked in full."""
 
     def __init__(self, key: str):
         self.key = key
-        self._head = b""
-        self._shape: tuple = ()  # the shape the head was checked for (it holds it)
-        self._version = 0
+        self._tail = TrailingArray("xdot")
+        self._version = 0  # the model version of the remembered head (the head holds it)
 
     def read(self, reply: bytes, shape: tuple) -> tuple[np.ndarray, int]:
         """(velocities of ``shape``, a writable copy; the model version) of a reply payload."""
-        head = self._head
-        if (shape == self._shape and len(reply) == len(head) + 8 * math.prod(shape)
-                and reply.startswith(head)):
-            xdot = np.frombuffer(reply, np.float64, offset=len(head)).reshape(shape)
-            return xdot.copy(), self._version
+        xdot = self._tail.read(reply, shape)
+        if xdot is not None:
+            return xdot, self._version
         try:
             msg = decode(reply, required=("xdot", "model_version"))
             xdot = decode_array(msg["xdot"], "xdot")
@@ -164,19 +156,6 @@ class VelocityCall:
             raise RSDSError(f"unreadable reply from {self.key}: {exc}") from None
         if xdot.shape != tuple(shape):
             raise RSDSError(f"server answered shape {xdot.shape} for states of shape {shape}")
-        if xdot.dtype == np.float64 and xdot.size:
-            self._remember(reply, xdot.shape, version)
+        if xdot.dtype == np.float64 and self._tail.remember(reply, xdot.shape):
+            self._version = version
         return xdot.copy(), version
-
-    def _remember(self, reply: bytes, shape: tuple, version: int) -> None:
-        """Keep the reply's head if its data is the last field: then the same head with any
-        other data decodes to the same message with only that data changed (checked here)."""
-        nbytes = 8 * math.prod(shape)
-        head = reply[:-nbytes]
-        other = bytes(255 - b for b in reply[-nbytes:])  # differs from the data at every byte
-        try:
-            probe = decode_array(decode(head + other)["xdot"], "xdot")
-        except (ProtocolError, KeyError):
-            return
-        if probe.tobytes() == other:  # the data is the trailing bytes, and all of them
-            self._head, self._shape, self._version = head, tuple(shape), version

@@ -10,6 +10,7 @@ from protocol.keys import DEFAULT_PREFIX, Keys
 from protocol.messages import (
     MAX_BATCH,
     SCHEMA_VERSION,
+    TrailingArray,
     decode,
     decode_array,
     encode,
@@ -31,6 +32,7 @@ __all__ = [
     "MAX_BATCH",
     "ProtocolError",
     "SCHEMA_VERSION",
+    "TrailingArray",
     "decode",
     "decode_array",
     "encode",

@@ -93,6 +93,49 @@ def _head(items: tuple, name: str, dtype: str, shape: tuple) -> bytes:
     return empty[:-2] + bin_head
 
 
+class TrailingArray:
+    """Reads the messages of a 1 kHz stream (velocity replies) without decoding each: once one
+    message was decoded in full and checked (`remember`), a later one that starts with the same
+    bytes before its array's data and has its length differs from it only in that data, since
+    the head fixes every other field, the array's dtype and its shape (`read`). A message with
+    another head (a new model version, another shape) is decoded in full again.
+
+    For float64 arrays encoded last (``encode_with_array``); used by one thread."""
+
+    def __init__(self, name: str):
+        self.name = name  # the array's field
+        self._head = b""
+        self._shape: tuple = ()  # the shape the head was checked for (it holds it)
+
+    def read(self, payload: bytes, shape: tuple) -> np.ndarray | None:
+        """The array (of ``shape``, a writable copy) of a payload with the remembered head, or
+        None: then decode the payload in full and `remember` it."""
+        head = self._head
+        if (shape == self._shape and len(payload) == len(head) + 8 * math.prod(shape)
+                and payload.startswith(head)):
+            return np.frombuffer(payload, np.float64, offset=len(head)).reshape(shape).copy()
+        return None
+
+    def remember(self, payload: bytes, shape: tuple) -> bool:
+        """Keep the head of a payload that was decoded in full and checked, whose array has
+        ``shape`` and dtype float64, if that array's data is the payload's last bytes: the same
+        head with any other data then decodes to the same message with only the array changed
+        (checked here with data that differs from the payload's at every byte). True if kept."""
+        nbytes = 8 * math.prod(shape)
+        if not nbytes or len(payload) <= nbytes:
+            return False
+        head = payload[:-nbytes]
+        other = bytes(255 - b for b in payload[-nbytes:])
+        try:
+            probe = decode_array(decode(head + other)[self.name], self.name)
+        except (ProtocolError, KeyError):
+            return False
+        if probe.dtype != np.float64 or probe.shape != tuple(shape) or probe.tobytes() != other:
+            return False
+        self._head, self._shape = head, tuple(shape)
+        return True
+
+
 def decode(payload: bytes | bytearray | memoryview, required: tuple[str, ...] = ()) -> dict:
     """Unpack and check a message map: msgpack, a map, our schema version, required fields."""
     if len(payload) > MAX_PAYLOAD_BYTES:

@@ -1,7 +1,7 @@
 """PyBullet Panda simulator: Cartesian impedance, Ruckig twist reference, skill executor.
 
-numpy + pybullet + ruckig (numba for the impedance law); imports neither `services` nor
-`models`. See docs/sim.md.
+numpy + pybullet + ruckig (numba for the impedance law and the per-tick pose arithmetic);
+imports neither `services` nor `models`. See docs/sim.md.
 """
 
 from .clock import Pacer

@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .quaternion import _SMALL_ANGLE  # below it Log uses its series (a compile-time constant)
+from ._pose_kernel import multiply, rotation_log
 
 
 @njit(cache=True)
@@ -80,17 +80,8 @@ def _product_plus_eps(a, b, eps):
 @njit(cache=True)
 def _rotation_error(q, r, out):
     """out[3:6] = Log(q ⊗ r^*), the world-frame rotation vector from r to q (sim.quaternion)."""
-    ax, ay, az, aw = q[0], q[1], q[2], q[3]
-    bx, by, bz, bw = -r[0], -r[1], -r[2], r[3]
-    x = aw * bx + ax * bw + ay * bz - az * by
-    y = aw * by - ax * bz + ay * bw + az * bx
-    z = aw * bz + ax * by - ay * bx + az * bw
-    w = aw * bw - ax * bx - ay * by - az * bz
-    if w < 0.0:
-        x, y, z, w = -x, -y, -z, -w
-    s = math.sqrt(x * x + y * y + z * z)
-    k = 2.0 / max(w, _SMALL_ANGLE) if s < _SMALL_ANGLE else 2.0 * math.atan2(s, w) / s
-    out[3], out[4], out[5] = k * x, k * y, k * z
+    x, y, z, w = multiply(q[0], q[1], q[2], q[3], -r[0], -r[1], -r[2], r[3])
+    out[3], out[4], out[5] = rotation_log(x, y, z, w)
 
 
 @njit(cache=True)

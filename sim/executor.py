@@ -232,11 +232,11 @@ class Executor:
 
     def _accept(self, answer: np.ndarray, asked: SkillQuery | None = None) -> bool:
         """Turn a skill-frame velocity (7,) into the target twist; False (ABORTED) if malformed."""
-        a = np.asarray(answer, dtype=float)
-        if a.shape != (7,) or not np.all(np.isfinite(a)):
+        a = np.ascontiguousarray(answer, dtype=np.float64)
+        if a.shape != (7,) or not np.isfinite(a).all():
             self._finish(ExecutionStatus.ABORTED,
                          f"velocity source answered an invalid velocity (shape {a.shape}, "
-                         f"finite {bool(np.all(np.isfinite(a)))})")
+                         f"finite {bool(np.isfinite(a).all())})")
             return False
         self._target = (asked or self._asked).twist(a)
         self._answers += 1

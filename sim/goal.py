@@ -6,12 +6,11 @@ every `shift_goal`; `goal_errors` is the distance the success test and the feedb
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import quaternion as quat
+from . import _pose_kernel as _kernel
 
 __all__ = ["Workspace", "validate_goal", "goal_errors"]
 
@@ -67,5 +66,6 @@ def validate_goal(pose, workspace: Workspace | None = None, what: str = "goal") 
 def goal_errors(position: np.ndarray, orientation: np.ndarray,
                 goal: np.ndarray) -> tuple[float, float]:
     """Distances of the tool pose (position (3,), quaternion (4,)) to `goal` (7,): (m, rad)."""
-    dp = position - goal[:3]
-    return math.sqrt(dp @ dp), float(quat.angle_between(orientation, goal[3:]))
+    if np.shape(position) != (3,) or np.shape(orientation) != (4,) or np.shape(goal) != (7,):
+        raise ValueError("goal_errors takes a position (3,), a quaternion (4,) and a goal (7,)")
+    return _kernel.pose_errors(position, orientation, goal)

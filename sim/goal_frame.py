@@ -31,6 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import _pose_kernel as _kernel
 from . import quaternion as quat
 
 __all__ = ["GoalFrame", "SkillQuery"]
@@ -50,9 +51,9 @@ class SkillQuery(NamedTuple):
         Converted at the state and with the frame it was asked with, since a goal shift
         may come between a query and its answer.
         """
-        qdot = quat.multiply(self.r_conj, self.sign * answer[3:])
-        omega = quat.angular_velocity_from_qdot(self.orientation, qdot)
-        return np.concatenate((answer[:3], omega))
+        if np.shape(answer) != (7,):  # the compiled conversion checks no bounds
+            raise ValueError(f"a skill velocity is 7 values, got shape {np.shape(answer)}")
+        return _kernel.world_twist(answer, self.r_conj, self.sign, self.orientation)
 
 
 @dataclass(frozen=True)
@@ -65,20 +66,24 @@ class GoalFrame:
     _r: np.ndarray = field(init=False, repr=False)
     _r_conj: np.ndarray = field(init=False, repr=False)
     _offset: np.ndarray = field(init=False, repr=False)
+    _q_star: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         r = quat.multiply(self.attractor[3:], quat.conjugate(self.goal[3:]))
         object.__setattr__(self, "_r", r)
         object.__setattr__(self, "_r_conj", quat.conjugate(r))
         object.__setattr__(self, "_offset", self.attractor[:3] - self.goal[:3])
+        object.__setattr__(self, "_q_star", np.ascontiguousarray(self.attractor[3:]))
 
     def query(self, position: np.ndarray, orientation: np.ndarray,
               near: np.ndarray | None = None) -> SkillQuery:
         """The measured tool pose (p (3,), q (4,)) as a state of the skill's frame, its
         quaternion on the hemisphere of `near` (4,), the previous state's lifted quaternion
         in this frame, or of q* when there is none."""
-        qs = quat.multiply(self._r, orientation)
-        ref = self.attractor[3:] if near is None else near
-        sign = -1.0 if qs @ ref < 0.0 else 1.0
-        return SkillQuery(np.concatenate((position + self._offset, sign * qs)), self._r_conj,
-                          sign, orientation.copy())
+        if np.shape(position) != (3,) or np.shape(orientation) != (4,) or (
+                near is not None and np.shape(near) != (4,)):  # the kernel checks no bounds
+            raise ValueError(f"a pose is a position (3,) and a quaternion (4,), got shapes "
+                             f"{np.shape(position)} and {np.shape(orientation)}")
+        state, sign = _kernel.skill_state(position, orientation, self._offset, self._r,
+                                          self._q_star if near is None else near)
+        return SkillQuery(state, self._r_conj, sign, orientation.copy())

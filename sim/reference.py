@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
+from . import _pose_kernel as _kernel
 from . import quaternion as quat
 
 __all__ = ["Limits", "TwistReference", "ReferenceStatus", "PANDA_CARTESIAN_LIMITS"]
@@ -69,10 +70,13 @@ class ReferenceStatus(enum.IntEnum):
 
     @property
     def ok(self) -> bool:
-        return self in (ReferenceStatus.WORKING, ReferenceStatus.FINISHED)
+        return self in _OK
 
 
+_STATUS = {result: ReferenceStatus(result.value) for result in ruckig.Result.__members__.values()}
+_OK = (ReferenceStatus.WORKING, ReferenceStatus.FINISHED)
 _SQRT3 = math.sqrt(3.0)
+_ZEROS6 = [0.0] * 6  # Ruckig copies what it is given
 
 
 class TwistReference:
@@ -110,8 +114,7 @@ class TwistReference:
 
     def reset(self, position: np.ndarray, orientation: np.ndarray) -> None:
         """Start at rest at this pose (m, quaternion)."""
-        self.position = np.array(position, dtype=float)
-        self.orientation = np.array(orientation, dtype=float)
+        self.position, self.orientation = (a.copy() for a in _pose(position, orientation))
         self.twist[:] = 0.0
         self.acceleration[:] = 0.0
         self.jerk[:] = 0.0
@@ -127,13 +130,11 @@ class TwistReference:
 
     def clip_twist(self, twist: np.ndarray) -> np.ndarray:
         """twist (6,) with its linear and angular norms clipped to the velocity limits."""
-        out = np.array(twist, dtype=float)
-        for sl, vmax in ((slice(0, 3), self.limits.linear_velocity),
-                         (slice(3, 6), self.limits.angular_velocity)):
-            n = math.sqrt(out[sl] @ out[sl])
-            if n > vmax:
-                out[sl] *= vmax / n
-        return out
+        out = np.ascontiguousarray(twist, dtype=np.float64)
+        if out.shape != (6,):
+            raise ValueError(f"a twist is 6 values (linear m/s, angular rad/s), got shape "
+                             f"{out.shape}")
+        return _kernel.clip_twist(out, self.limits.linear_velocity, self.limits.angular_velocity)
 
     def update(self, target_twist: np.ndarray) -> ReferenceStatus:
         """Advance one time step toward `target_twist` (6,) (norm-clipped first).
@@ -147,21 +148,20 @@ class TwistReference:
         inp.target_velocity = target.tolist()
         # The positions only serve as the integral of this step: restart them at zero so
         # they never grow (Ruckig's position is meaningless for the angular axes anyway).
-        inp.current_position = [0.0] * 6
+        inp.current_position = _ZEROS6
         try:
             result = self._otg.update(inp, out)
         except ruckig.RuckigError as err:  # the Python binding raises instead of returning
             self.status = ReferenceStatus.ERROR_INVALID_INPUT
             self.message = str(err).strip()
             return self.status
-        self.status = ReferenceStatus(result.value)
-        if not self.status.ok:
+        status = _STATUS.get(result)  # one lookup where ReferenceStatus(value) costs a microsecond
+        self.status = ReferenceStatus(result.value) if status is None else status
+        if self.status not in _OK:
             self.message = f"ruckig returned {result}"
             return self.status
-        delta = out.new_position
-        self.position = self.position + delta[:3]
-        self.orientation = quat.multiply(quat.from_rotation_vector(np.array(delta[3:])),
-                                         self.orientation)
+        self.position, self.orientation = _kernel.integrate(self.position, self.orientation,
+                                                            np.array(out.new_position))
         self.twist = np.array(out.new_velocity)
         self.acceleration = np.array(out.new_acceleration)
         self.jerk = np.array(out.new_jerk)
@@ -176,17 +176,17 @@ class TwistReference:
         robot that was pushed away from it, so the robot never snaps back by more than the
         window. Returns True if the reference was moved. Continuous in the measured pose.
         """
-        moved = False
-        d = self.position - position
-        n = math.sqrt(d @ d)
-        if n > window_m:
-            self.position = position + d * (window_m / n)
-            moved = True
-        # Rotation from the measured orientation to the reference, as a rotation vector.
-        r = quat.to_rotation_vector(quat.multiply(self.orientation, quat.conjugate(orientation)))
-        a = math.sqrt(r @ r)
-        if a > window_rad:
-            self.orientation = quat.multiply(quat.from_rotation_vector(r * (window_rad / a)),
-                                             orientation)
-            moved = True
+        p, q = _pose(position, orientation)
+        self.position, self.orientation, moved = _kernel.follow(
+            self.position, self.orientation, p, q, float(window_m), float(window_rad))
         return moved
+
+
+def _pose(position, orientation) -> tuple[np.ndarray, np.ndarray]:
+    """(position (3,), quaternion (4,)) as the compiled kernel takes them, or ValueError."""
+    p = np.ascontiguousarray(position, dtype=np.float64)
+    q = np.ascontiguousarray(orientation, dtype=np.float64)
+    if p.shape != (3,) or q.shape != (4,):
+        raise ValueError(f"a pose is a position (3,) and a quaternion (4,), got shapes "
+                         f"{p.shape} and {q.shape}")
+    return p, q

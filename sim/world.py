@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 import pybullet
@@ -47,6 +48,7 @@ FINGER_WIDTH = 0.08  # m, fully open, held by the finger position motors
 FINGER_FORCE = 20.0  # N, finger motor force (URDF effort limit)
 _URDF = "franka_panda/panda.urdf"
 _N_ARM = 7
+_chain = chain.from_iterable
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,12 +184,17 @@ class Simulation:
         vel = [s[1] for s in js]
         lin, ang = pybullet.calculateJacobian(body, self._tool, self._zero3, pos, self._zeros9,
                                               self._zeros9, physicsClientId=cid)
-        jac = np.array((lin, ang)).reshape(6, -1)[:, :_N_ARM]
+        n = len(pos)
+        # flat, then reshaped: np.array of nested sequences spends longer finding their shape
+        # than copying them (4 us each for these two, a tick)
+        jac = np.ascontiguousarray(np.fromiter(_chain(lin + ang), float, 6 * n)
+                                   .reshape(6, n)[:, :_N_ARM])
         bias = pybullet.calculateInverseDynamics(body, pos, vel, self._zeros9,
                                                  physicsClientId=cid)
         link = pybullet.getLinkState(body, self._tool, computeForwardKinematics=1,
                                      physicsClientId=cid)
-        mass = np.array(pybullet.calculateMassMatrix(body, pos, physicsClientId=cid))
+        mass = np.fromiter(_chain(pybullet.calculateMassMatrix(body, pos, physicsClientId=cid)),
+                           float, n * n).reshape(n, n)
         dq = np.array(vel[:_N_ARM])
         return RobotState(
             time=self.time,
@@ -198,7 +205,7 @@ class Simulation:
             tool_twist=jac @ dq,
             jacobian=jac,
             bias_torques=np.array(bias[:_N_ARM]),
-            mass_matrix=mass[:_N_ARM, :_N_ARM],
+            mass_matrix=np.ascontiguousarray(mass[:_N_ARM, :_N_ARM]),
         )
 
     def step(self, torques: np.ndarray) -> None:

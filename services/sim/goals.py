@@ -151,8 +151,11 @@ class Goals:
 
         try:
             self._call(start)
-        except ValueError as exc:
-            raise ProtocolError(ErrorCode.INVALID_ARGUMENT, str(exc)) from None
+        except BaseException as exc:
+            source.close()  # never started: its querier goes now
+            if isinstance(exc, ValueError):
+                raise ProtocolError(ErrorCode.INVALID_ARGUMENT, str(exc)) from None
+            raise
         log.info("goal %s: %s toward %s (%s)", gid, skill, np.round(goal, 4).tolist(),
                  clock.value)
         return {"goal_id": gid, "status": ExecutionStatus.ACCEPTED.value, "skill": skill}
@@ -261,6 +264,7 @@ class Goals:
         goal.records = {name: encode_array(getattr(rec, name)[::RECORD_STRIDE])
                         for name in RECORD_NAMES}
         goal.result = summary
+        goal.source.close()  # its querier; the result keeps what the source last said
         self._publish(goal, summary)
         log.info("goal %s %s: %s", goal.gid, summary["status"], summary["reason"])
         if self._active is goal:

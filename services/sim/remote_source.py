@@ -4,7 +4,10 @@
 each query's own FIFO channel, which the control thread reads itself (`try_recv`, or a
 blocking `recv` in lock-step): no callback, no hand-over between threads, which on a busy
 machine costs more than the round trip itself (measured: 1.9 ms against 0.7 ms per lock-step
-tick with a Zenoh callback and a condition variable).
+tick with a Zenoh callback and a condition variable). The queries go through a querier
+declared once (`close` undeclares it), and a reply with the head of the last one decoded in
+full is read without decoding (`protocol.TrailingArray`): the loop's own CPU a query is what
+the lock-step simulator's real-time factor is made of (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import time
 import numpy as np
 import zenoh
 
-from protocol import Keys, decode, decode_array, encode_with_array, parse_error
+from protocol import Keys, TrailingArray, decode, decode_array, encode_with_array, parse_error
 from sim import MAX_PIPELINE_DEPTH
 
 
@@ -23,18 +26,8 @@ class RemoteVelocitySource:
 
     def __init__(self, session: zenoh.Session, keys: Keys, skill: str, *, timeout: float = 0.5,
                  meter=None):
-        self._session = session
         self._meter = meter  # services.telemetry.LoopMeter, or None: telemetry off
         self._key = keys.velocity(skill)
-        self._timeout = timeout
-        self._pending: list = []  # (reply channel, sent at) of the queries in flight, oldest first
-        self.model_version: int | None = None
-        self.last_error: str | None = None
-        self.queries = 0
-
-    def submit(self, x: np.ndarray) -> None:
-        payload = encode_with_array({}, "x", np.ascontiguousarray(x, dtype=np.float64)[None, :])
-        self.queries += 1
         # Consolidation off: each reply is delivered as it comes, so with replica skill servers
         # the first answer is used at once (Zenoh's default, "latest", holds every reply until
         # all replicas have answered, and a killed one until its link closes).
@@ -43,9 +36,31 @@ class RemoteVelocitySource:
         # block in routing them (up to its wait_before_close, 5 s), the copy for a replica on a
         # working link too (docs/reliability.md "Replicas"); dropped, the copy for the cut
         # link costs nothing.
-        self._pending.append((self._session.get(self._key, payload=payload, timeout=self._timeout,
-                                                consolidation=zenoh.ConsolidationMode.NONE,
-                                                congestion_control=zenoh.CongestionControl.DROP),
+        self._querier = session.declare_querier(
+            self._key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE,
+            congestion_control=zenoh.CongestionControl.DROP)
+        self._pending: list = []  # (reply channel, sent at) of the queries in flight, oldest first
+        self._tail = TrailingArray("xdot")
+        self._shape: tuple = ()  # of the states sent, (1, n): the replies have it too
+        self.model_version: int | None = None
+        self._tail_version: int | None = None  # the model version of the remembered head
+        self.last_error: str | None = None
+        self.queries = 0
+
+    def close(self) -> None:
+        """Undeclare the querier (idempotent; the queries still in flight end at their
+        timeout). Nothing can be sent after."""
+        self._pending.clear()
+        try:
+            self._querier.undeclare()
+        except zenoh.ZError:  # undeclared already, or the session is closed
+            pass
+
+    def submit(self, x: np.ndarray) -> None:
+        state = np.ascontiguousarray(x, dtype=np.float64)[None, :]
+        self._shape = state.shape
+        self.queries += 1
+        self._pending.append((self._querier.get(payload=encode_with_array({}, "x", state)),
                               time.perf_counter()))
         # a query that old is superseded anyway (no pipeline is deeper); Zenoh ends it at its
         # timeout
@@ -94,10 +109,19 @@ class RemoteVelocitySource:
                 code, message = parse_error(reply.err.payload.to_bytes())
                 self.last_error = f"skill server: [{code}] {message}"
                 return None
-            msg = decode(reply.ok.payload.to_bytes(), required=("xdot", "model_version"))
-            xdot = decode_array(msg["xdot"], "xdot").reshape(-1).copy()
+            payload = reply.ok.payload.to_bytes()
+            xdot = self._tail.read(payload, self._shape)
+            if xdot is not None:
+                self.model_version = self._tail_version
+                return xdot.reshape(-1)
+            msg = decode(payload, required=("xdot", "model_version"))
+            xdot = decode_array(msg["xdot"], "xdot")
+            version = int(msg["model_version"])
         except Exception as exc:  # a bad reply is a missing answer, never a crash
             self.last_error = f"unreadable velocity reply: {exc}"
             return None
-        self.model_version = int(msg["model_version"])
-        return xdot
+        if xdot.dtype == np.float64 and xdot.shape == self._shape and self._tail.remember(
+                payload, xdot.shape):
+            self._tail_version = version
+        self.model_version = version
+        return xdot.reshape(-1).copy()

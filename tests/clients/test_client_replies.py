@@ -100,7 +100,7 @@ def test_a_repeated_velocity_call_reads_new_versions_and_refuses_bad_replies(zen
             wait_until(lambda: _velocity_or_none_of(client, "s", x), 10.0, what="a reply")
             for i in range(5):  # the cached path: the data changes, the head does not
                 np.testing.assert_array_equal(client.velocity("s", x * i), -x * i)
-            assert client._velocity_calls["s"]._shape == (1, 7)  # the checked head is kept
+            assert client._velocity_calls["s"]._tail._shape == (1, 7)  # the checked head is kept
             answer["version"] = 2
             reply = client.velocity_with_version("s", x)
             assert reply.model_version == 2 and reply.xdot.flags.writeable

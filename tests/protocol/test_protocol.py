@@ -10,6 +10,7 @@ from protocol import (
     ErrorCode,
     Keys,
     ProtocolError,
+    TrailingArray,
     decode,
     decode_array,
     encode,
@@ -124,3 +125,27 @@ def test_encode_with_array_is_encode_byte_for_byte(dtype, shape):
         assert encode_with_array({}, "x", a) == encode({"x": encode_array(a)})
     view = np.arange(14.0).reshape(2, 7)[:, ::2]  # not contiguous: the general path
     assert encode_with_array({}, "x", view) == encode({"x": encode_array(view)})
+
+
+def test_a_trailing_array_is_read_without_decoding_only_under_the_checked_head():
+    fields = {"skill": "grasp", "model_version": 3}
+    a = np.arange(7.0).reshape(1, 7)
+    tail = TrailingArray("xdot")
+    first = encode_with_array(fields, "xdot", a)
+    assert tail.read(first, (1, 7)) is None  # nothing checked yet: decode it in full
+    assert tail.remember(first, (1, 7))
+    later = encode_with_array(fields, "xdot", -2 * a)
+    got = tail.read(later, (1, 7))
+    np.testing.assert_array_equal(got, -2 * a)
+    assert got.flags.writeable and got.shape == (1, 7)
+    # another model version, another shape, a cut or a longer payload: decode in full
+    assert tail.read(encode_with_array({**fields, "model_version": 4}, "xdot", a), (1, 7)) is None
+    assert tail.read(encode_with_array(fields, "xdot", np.zeros((2, 7))), (2, 7)) is None
+    assert tail.read(later[:-8], (1, 7)) is None and tail.read(later + b"\0" * 8, (1, 7)) is None
+    # heads that must not be kept: the array is not the last field, or is not float64
+    arr = encode_array(a)
+    not_last = encode({"xdot": arr, "skill": "grasp"})
+    assert not TrailingArray("xdot").remember(not_last, (1, 7))
+    f32 = encode_with_array(fields, "xdot", np.zeros((1, 14), np.float32))
+    assert not TrailingArray("xdot").remember(f32, (1, 7))  # the 56 bytes of 14 float32s
+    assert not TrailingArray("xdot").remember(first, (1, 6))  # the shape it was asked for
