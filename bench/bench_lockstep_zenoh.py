@@ -7,7 +7,8 @@ travels while the physics steps; `ExecutorOptions.pipeline`, with one query in f
 `pipeline_depth` 2 and 3), beside the same loop with the velocity computed in-process
 (`FunctionSource` over the skill server's own hot path, `HostedSkill.served_velocity`: the
 compiled check, the kernel into reused buffers), in the same run; also the loop's own CPU per
-tick (this process, every thread). Prints JSON.
+tick (this process, every thread) and the skill server's (its process, from /proc): on two
+cores their sum bounds the real-time factor. Prints JSON.
 
     .venv/bin/python bench/bench_lockstep_zenoh.py [--ticks 3000] [--repeats 3]
 """
@@ -19,7 +20,7 @@ import json
 import time
 
 import numpy as np
-from _stack import private_stack, realtime
+from _stack import cpu_seconds, private_stack, realtime
 
 from clients import SkillClient
 from services.sim.remote_source import RemoteVelocitySource
@@ -30,19 +31,22 @@ from sim import Clock, Executor, ExecutorOptions, FunctionSource, Robot, Simulat
 GOAL = np.array([0.45, 0.2, 0.35, 1.0, 0.0, 0.0, 0.0])
 
 
-def run_ticks(robot: Robot, source, attractor, ticks: int, depth: int = 0) -> tuple[float, float]:
-    """(wall seconds, CPU seconds of this process) for `ticks` lock-step ticks of one execution
-    (restarted if it converges); ``depth`` queries in flight (0: no pipeline)."""
+def run_ticks(robot: Robot, source, attractor, ticks: int, depth: int = 0,
+              server_pid: int | None = None) -> tuple[float, float, float]:
+    """(wall seconds, CPU seconds of this process, of the server process ``server_pid``) for
+    `ticks` lock-step ticks of one execution (restarted if it converges); ``depth`` queries in
+    flight (0: no pipeline)."""
     options = ExecutorOptions(clock=Clock.LOCKSTEP, timeout_s=1e3, record=False,
                               pipeline=depth > 0, pipeline_depth=max(depth, 1))
     robot.reset()
     executor = Executor(robot, source, GOAL, attractor, options=options)
-    t0, c0 = time.perf_counter(), time.process_time()
+    server = (lambda: cpu_seconds(server_pid)) if server_pid else (lambda: 0.0)
+    t0, c0, s0 = time.perf_counter(), time.process_time(), server()
     for _ in range(ticks):
         if executor.step().terminal:
             robot.reset()
             executor = Executor(robot, source, GOAL, attractor, options=options)
-    return time.perf_counter() - t0, time.process_time() - c0
+    return time.perf_counter() - t0, time.process_time() - c0, server() - s0
 
 
 def main(argv=None) -> int:
@@ -60,7 +64,8 @@ def main(argv=None) -> int:
         registry.offer(name, model, 1, "builtin")
     registry.load_dir(SHIPPED)
     local = registry.get(args.skill)  # the same hosted skill, in this process
-    with private_stack(), SkillClient(timeout=2.0) as client, Simulation() as world:
+    pids: list[int] = []
+    with private_stack(pids=pids), SkillClient(timeout=2.0) as client, Simulation() as world:
         client.wait_for(timeout=120)
         robot = Robot(world)
         remote = RemoteVelocitySource(client.session, client.keys, args.skill, timeout=1.0)
@@ -76,12 +81,15 @@ def main(argv=None) -> int:
         runs = {name: [] for name in cases}
         for _ in range(args.repeats):  # interleaved, so that outside load falls on all alike
             for name, (source, depth) in cases.items():
-                runs[name].append(run_ticks(robot, source, local.attractor, args.ticks, depth))
+                runs[name].append(run_ticks(robot, source, local.attractor, args.ticks, depth,
+                                            pids[0]))
         for name in cases:
-            wall, cpu = np.median(np.array(runs[name]), axis=0)
+            wall, cpu, server_cpu = np.median(np.array(runs[name]), axis=0)
             out[name] = {"ticks": args.ticks, "median_wall_s": float(wall),
                          "us_per_tick": float(wall / args.ticks * 1e6),
                          "loop_cpu_us_per_tick": float(cpu / args.ticks * 1e6),
+                         # /proc counts in clock ticks (10 ms): over 2,000 ticks, +-5 us a tick
+                         "server_cpu_us_per_tick": float(server_cpu / args.ticks * 1e6),
                          "real_time_factor": float(args.ticks * world.time_step / wall)}
         remote.close()
     print(json.dumps(out, indent=2))

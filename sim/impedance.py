@@ -39,7 +39,7 @@ _NULLSPACE_DAMPING = 1e-6  # m^2
 
 def _contiguous(a) -> np.ndarray:
     """a as a C-contiguous float64 array (itself when it is one already): the compiled law
-    takes one layout, so it is compiled once (the measured Jacobian is a column slice)."""
+    takes one layout, so it is compiled once."""
     return np.ascontiguousarray(a, dtype=np.float64)
 
 
@@ -118,13 +118,13 @@ class CartesianImpedance:
             ref_twist: np.ndarray, ref_acceleration: np.ndarray | None = None) -> np.ndarray:
         """The torque law (7,) Nm of `command`, before the Panda's rate limit and saturation."""
         acc = ref_acceleration is not None and self.acceleration_feedforward
-        f64 = _contiguous
+        f64 = _contiguous  # the state's arrays are already (`Simulation.measure` makes them so)
         return _kernel.law(
-            self._error, f64(state.tool_position), f64(state.tool_orientation), f64(ref_position),
-            f64(ref_orientation), f64(state.jacobian), f64(state.mass_matrix),
-            f64(state.tool_twist), f64(ref_twist), f64(ref_acceleration) if acc else self._zero6,
-            acc, self._k, self._sqrt_k, *self._damping, _NULLSPACE_DAMPING, self.home_joints,
-            f64(state.joint_positions), f64(state.joint_velocities), f64(state.bias_torques))
+            self._error, state.tool_position, state.tool_orientation, f64(ref_position),
+            f64(ref_orientation), state.jacobian, state.mass_matrix, state.tool_twist,
+            f64(ref_twist), f64(ref_acceleration) if acc else self._zero6, acc, self._k,
+            self._sqrt_k, *self._damping, _NULLSPACE_DAMPING, self.home_joints,
+            state.joint_positions, state.joint_velocities, state.bias_torques)
 
     def limit(self, tau: np.ndarray) -> np.ndarray:
         """`tau` (7,) Nm rate-limited from the last command and saturated; kept as the last."""

@@ -60,7 +60,8 @@ class RobotState:
     jacobian (6, 7) of the tool frame origin (linear rows first), bias_torques (7,) Nm =
     gravity + Coriolis/centrifugal torques (inverse dynamics at zero joint acceleration),
     mass_matrix (7, 7) kg m^2 of the arm joints (fingers held), time (s) = simulation time of
-    the measurement.
+    the measurement. Every array is C-contiguous float64 (the compiled impedance law takes them
+    as they are).
     """
 
     time: float
