@@ -9,7 +9,7 @@ formulas are those of `sim.quaternion` (the numpy reference: `tests/sim/test_pos
 holds every function here to it), written on scalars in the same order.
 
 Every array argument is C-contiguous float64 of the stated length: numba checks no bounds, so
-the Python callers check the shapes where they come from outside the loop.
+the Python callers pass what they take through `vector`.
 """
 
 from __future__ import annotations
@@ -20,6 +20,15 @@ import numpy as np
 from numba import njit
 
 from .quaternion import _SMALL_ANGLE  # below it Exp and Log use their series
+
+
+def vector(a, n: int, what: str) -> np.ndarray:
+    """``a`` as the C-contiguous float64 (n,) array the functions here take (itself when it is
+    one), or ValueError naming ``what``."""
+    v = np.ascontiguousarray(a, dtype=np.float64)
+    if v.shape != (n,):
+        raise ValueError(f"{what} must be {n} values, got shape {v.shape}")
+    return v
 
 
 @njit(inline="always")

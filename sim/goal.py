@@ -66,6 +66,6 @@ def validate_goal(pose, workspace: Workspace | None = None, what: str = "goal") 
 def goal_errors(position: np.ndarray, orientation: np.ndarray,
                 goal: np.ndarray) -> tuple[float, float]:
     """Distances of the tool pose (position (3,), quaternion (4,)) to `goal` (7,): (m, rad)."""
-    if np.shape(position) != (3,) or np.shape(orientation) != (4,) or np.shape(goal) != (7,):
-        raise ValueError("goal_errors takes a position (3,), a quaternion (4,) and a goal (7,)")
-    return _kernel.pose_errors(position, orientation, goal)
+    return _kernel.pose_errors(_kernel.vector(position, 3, "a tool position"),
+                               _kernel.vector(orientation, 4, "a tool quaternion"),
+                               _kernel.vector(goal, 7, "a goal"))

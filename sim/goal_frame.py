@@ -51,9 +51,8 @@ class SkillQuery(NamedTuple):
         Converted at the state and with the frame it was asked with, since a goal shift
         may come between a query and its answer.
         """
-        if np.shape(answer) != (7,):  # the compiled conversion checks no bounds
-            raise ValueError(f"a skill velocity is 7 values, got shape {np.shape(answer)}")
-        return _kernel.world_twist(answer, self.r_conj, self.sign, self.orientation)
+        return _kernel.world_twist(_kernel.vector(answer, 7, "a skill velocity"), self.r_conj,
+                                   self.sign, self.orientation)
 
 
 @dataclass(frozen=True)
@@ -80,10 +79,8 @@ class GoalFrame:
         """The measured tool pose (p (3,), q (4,)) as a state of the skill's frame, its
         quaternion on the hemisphere of `near` (4,), the previous state's lifted quaternion
         in this frame, or of q* when there is none."""
-        if np.shape(position) != (3,) or np.shape(orientation) != (4,) or (
-                near is not None and np.shape(near) != (4,)):  # the kernel checks no bounds
-            raise ValueError(f"a pose is a position (3,) and a quaternion (4,), got shapes "
-                             f"{np.shape(position)} and {np.shape(orientation)}")
-        state, sign = _kernel.skill_state(position, orientation, self._offset, self._r,
-                                          self._q_star if near is None else near)
-        return SkillQuery(state, self._r_conj, sign, orientation.copy())
+        p = _kernel.vector(position, 3, "a tool position")
+        q = _kernel.vector(orientation, 4, "a tool quaternion")
+        near = self._q_star if near is None else _kernel.vector(near, 4, "a hemisphere")
+        state, sign = _kernel.skill_state(p, q, self._offset, self._r, near)
+        return SkillQuery(state, self._r_conj, sign, q.copy())

@@ -114,7 +114,8 @@ class TwistReference:
 
     def reset(self, position: np.ndarray, orientation: np.ndarray) -> None:
         """Start at rest at this pose (m, quaternion)."""
-        self.position, self.orientation = (a.copy() for a in _pose(position, orientation))
+        self.position = _kernel.vector(position, 3, "a reference position").copy()
+        self.orientation = _kernel.vector(orientation, 4, "a reference quaternion").copy()
         self.twist[:] = 0.0
         self.acceleration[:] = 0.0
         self.jerk[:] = 0.0
@@ -130,10 +131,7 @@ class TwistReference:
 
     def clip_twist(self, twist: np.ndarray) -> np.ndarray:
         """twist (6,) with its linear and angular norms clipped to the velocity limits."""
-        out = np.ascontiguousarray(twist, dtype=np.float64)
-        if out.shape != (6,):
-            raise ValueError(f"a twist is 6 values (linear m/s, angular rad/s), got shape "
-                             f"{out.shape}")
+        out = _kernel.vector(twist, 6, "a twist (linear m/s, angular rad/s)")
         return _kernel.clip_twist(out, self.limits.linear_velocity, self.limits.angular_velocity)
 
     def update(self, target_twist: np.ndarray) -> ReferenceStatus:
@@ -176,17 +174,8 @@ class TwistReference:
         robot that was pushed away from it, so the robot never snaps back by more than the
         window. Returns True if the reference was moved. Continuous in the measured pose.
         """
-        p, q = _pose(position, orientation)
         self.position, self.orientation, moved = _kernel.follow(
-            self.position, self.orientation, p, q, float(window_m), float(window_rad))
+            self.position, self.orientation, _kernel.vector(position, 3, "a measured position"),
+            _kernel.vector(orientation, 4, "a measured quaternion"), float(window_m),
+            float(window_rad))
         return moved
-
-
-def _pose(position, orientation) -> tuple[np.ndarray, np.ndarray]:
-    """(position (3,), quaternion (4,)) as the compiled kernel takes them, or ValueError."""
-    p = np.ascontiguousarray(position, dtype=np.float64)
-    q = np.ascontiguousarray(orientation, dtype=np.float64)
-    if p.shape != (3,) or q.shape != (4,):
-        raise ValueError(f"a pose is a position (3,) and a quaternion (4,), got shapes "
-                         f"{p.shape} and {q.shape}")
-    return p, q

@@ -108,20 +108,24 @@ def test_the_twist_clip_keeps_directions_and_caps_each_half():
             n = np.linalg.norm(twist[half])
             want = twist[half] * min(1.0, vmax / n)
             np.testing.assert_allclose(clipped[half], want, rtol=0, atol=1e-15)
-    with pytest.raises(ValueError, match="6 values"):
+    with pytest.raises(ValueError, match="a twist .* must be 6 values"):
         reference.clip_twist(np.zeros(3))
 
 
 def test_the_compiled_callers_refuse_wrong_shapes_rather_than_read_past_them():
     frame = GoalFrame(np.array([0, 0, 0, 0, 0, 0, 1.0]), np.array([0, 0, 0, 0, 0, 0, 1.0]))
-    with pytest.raises(ValueError, match="a pose is"):
+    with pytest.raises(ValueError, match="a tool position must be 3 values"):
         frame.query(np.zeros(2), np.array([0, 0, 0, 1.0]))
-    with pytest.raises(ValueError, match="7 values"):
+    with pytest.raises(ValueError, match="a skill velocity must be 7 values"):
         frame.query(np.zeros(3), np.array([0, 0, 0, 1.0])).twist(np.zeros(6))
-    with pytest.raises(ValueError, match="goal_errors"):
+    with pytest.raises(ValueError, match="a tool quaternion must be 4 values"):
         goal_errors(np.zeros(3), np.zeros(3), np.zeros(7))
     reference = TwistReference(Limits(), 1e-3)
-    with pytest.raises(ValueError, match="a pose is"):
+    with pytest.raises(ValueError, match="a measured quaternion must be 4 values"):
         reference.follow(np.zeros(3), np.zeros(3), 0.01, 0.05)
-    with pytest.raises(ValueError, match="a pose is"):
+    with pytest.raises(ValueError, match="a reference position must be 3 values"):
         reference.reset(np.zeros(4), np.array([0, 0, 0, 1.0]))
+    # lists and other dtypes are taken as the numbers they hold
+    asked = frame.query([0, 0, 0], [0, 0, 0, 1])
+    np.testing.assert_array_equal(asked.state, [0, 0, 0, 0, 0, 0, 1.0])
+    assert goal_errors([0, 0, 1], [0, 0, 0, 1], np.array([0, 0, 0, 0, 0, 0, 1.0]))[0] == 1.0
