@@ -283,7 +283,21 @@ class _VelocityWorker(QueryWorker):
             self._meters.error(skill, ErrorCode(error[0]).value)
 
     def _answer_together(self, skill, items: list, received: float) -> None:
-        """Queries for one skill that queued up: each checked on its own, one model call."""
+        """Queries for one skill that queued up: one model call over all their states. When
+        every query holds float64 states of the skill's width (a pipelined simulator's, a few
+        robots'), they go through the hot path together, its compiled check included; if that
+        refuses any row, or otherwise, each query is checked on its own, so that one bad query
+        fails alone, with its own reason."""
+        n = skill.ambient_dim
+        if all(x.dtype == np.float64 and x.ndim == 2 and x.shape[1] == n for _, x in items):
+            started = time.perf_counter()
+            try:
+                xdot = skill.served_velocity(np.concatenate([x for _, x in items]))
+            except Exception:  # a refused row, or an error that the checks below will name
+                pass
+            else:
+                self._reply_together(skill, items, xdot, started, received)
+                return
         checked = []
         for query, x in items:
             try:
@@ -299,9 +313,14 @@ class _VelocityWorker(QueryWorker):
             for query, _ in checked:
                 self._fail(skill.name, query, exc)
             return
-        compute = (time.perf_counter() - started) / len(checked)  # the call's share of each
+        self._reply_together(skill, checked, xdot, started, received)
+
+    def _reply_together(self, skill, items: list, xdot: np.ndarray, started: float,
+                        received: float) -> None:
+        """One reply each, from the velocities ``xdot`` of all the items' states in order."""
+        compute = (time.perf_counter() - started) / len(items)  # the call's share of each
         start = 0
-        for query, x in checked:
+        for query, x in items:
             finish(query, payload=skill.encode_reply(xdot[start:start + len(x)]))
             start += len(x)
             if self._meters is not None:

@@ -164,7 +164,8 @@ def test_killed_server_is_unavailable_and_a_restart_serves_again(processes, zeno
 
 def test_concurrent_queries_each_get_their_own_answer(server):
     """Queries sent at once queue up and are answered together (one model call per skill):
-    each reply must still be the velocity at its own state."""
+    each reply must still be the velocity at its own state, and a query with a bad state
+    among them (off the sphere, NaN) fails alone, with its reason."""
     import threading
 
     from protocol import decode, decode_array, encode, encode_array
@@ -174,6 +175,9 @@ def test_concurrent_queries_each_get_their_own_answer(server):
     x = np.hstack([GOAL[:3] + rng.uniform(-0.3, 0.3, (200, 3)), rng.normal(size=(200, 4))])
     x[:, 3:] /= np.linalg.norm(x[:, 3:], axis=1, keepdims=True)
     expected = client.velocity("geodesic", x)
+    bad = set(range(7, len(x), 25))
+    for i in bad:
+        x[i, 3:] *= 3.0 if i % 2 else np.nan
     answers: dict[int, np.ndarray] = {}
     done = threading.Event()
     lock = threading.Lock()
@@ -182,7 +186,7 @@ def test_concurrent_queries_each_get_their_own_answer(server):
         def cb(reply):
             with lock:
                 answers[i] = (decode_array(decode(reply.ok.payload.to_bytes())["xdot"])
-                              if reply.ok else None)
+                              if reply.ok else decode(reply.err.payload.to_bytes()))
                 if len(answers) == len(x):
                     done.set()
         return cb
@@ -193,7 +197,11 @@ def test_concurrent_queries_each_get_their_own_answer(server):
                            payload=encode({"x": encode_array(x[i:i + 1])}), timeout=10.0)
     assert done.wait(30), f"{len(answers)} of {len(x)} answered"
     for i in range(len(x)):
-        assert answers[i] is not None, f"query {i} got an error"
+        if i in bad:
+            assert answers[i]["code"] == "invalid_argument", answers[i]
+            assert ("NaN" if i % 2 == 0 else "unit") in answers[i]["message"], answers[i]
+            continue
+        assert isinstance(answers[i], np.ndarray), f"query {i} got an error: {answers[i]}"
         np.testing.assert_allclose(answers[i][0], expected[i], rtol=1e-12, atol=1e-15)
 
 
