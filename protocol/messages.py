@@ -95,9 +95,9 @@ def _head(items: tuple, name: str, dtype: str, shape: tuple) -> bytes:
 
 class TrailingArray:
     """Reads the messages of a 1 kHz stream (velocity replies) without decoding each: once one
-    message was decoded in full and checked (`remember`), a later one that starts with the same
-    bytes before its array's data and has its length differs from it only in that data, since
-    the head fixes every other field, the array's dtype and its shape (`read`). A message with
+    message was decoded in full and checked (`remember`), a later one with the same bytes
+    before its array's data and the same length differs from it only in that data, since those
+    bytes fix every other field, the array's dtype and its shape (`read`). A message with
     another head (a new model version, another shape) is decoded in full again.
 
     For float64 arrays encoded last (``encode_with_array``); used by one thread."""
