@@ -26,6 +26,10 @@ GOAL_ATOL = 1e-6  # m: a shifted goal arrives as sent
 # "velocity source silent"); what those checks are about is its goal, not its convergence.
 ENDED = ("succeeded", "aborted")
 FAR, SHIFTED, OUTSIDE = "0.35 -0.3 0.45", "0.45 0.25 0.35", "1.5 0 0.3"
+# The run that a goal change from the page shifts starts where the drag left the robot: toward
+# a goal 0.92 m from there it lasts long enough for a starved browser's second click (FAR, at
+# 0.27 m, made a 2 s run that once ended before the click arrived)
+ACROSS = "0.4 0.35 0.5"
 DRAGGED = "0.3 -0.55 0.35"  # 0.78 m from the first run's goal: a run of seconds to drag in
 VIEWPORT = (1280, 800)  # px; the 3D canvas fills the page, the panel floats over it
 # The dashboard's initial camera (apps/dashboard/scene.py) and viser's default field of view:
@@ -228,7 +232,7 @@ def _goal_shifts_and_refusals(page, feed) -> None:
     # a goal changed from the page shifts the running execution (seen from the client).
     # The field is filled before Execute and both buttons are clicked at once: on a loaded
     # machine a browser action can take seconds, and the run lasts a few.
-    assert "goal set" in _move_goal(page, FAR)
+    assert "goal set" in _move_goal(page, ACROSS)
     _fill_goal(page, SHIFTED)
     _click(page, "Execute", "Move goal")
     shifted = feed.wait(lambda f: _goal_at(f, SHIFTED), 20, "the shifted goal in feedback")
