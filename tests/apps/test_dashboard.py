@@ -25,11 +25,11 @@ GOAL_ATOL = 1e-6  # m: a shifted goal arrives as sent
 # A run after the first may end aborted on a loaded machine (the skill server's answers late:
 # "velocity source silent"); what those checks are about is its goal, not its convergence.
 ENDED = ("succeeded", "aborted")
-FAR, SHIFTED, OUTSIDE = "0.35 -0.3 0.45", "0.45 0.25 0.35", "1.5 0 0.3"
-# The run that a goal change from the page shifts starts where the drag left the robot: toward
-# a goal 0.92 m from there it lasts long enough for a starved browser's second click (FAR, at
-# 0.27 m, made a 2 s run that once ended before the click arrived)
-ACROSS = "0.4 0.35 0.5"
+# The runs that a goal change from the page must catch while they go are long (0.8-0.9 m, about
+# 4 s) so that a starved browser's second click still finds them running (a run of 0.27 m,
+# 2 s, once ended before the click arrived): ACROSS from where the drag leaves the robot
+# (DRAGGED), FAR from SHIFTED.
+ACROSS, SHIFTED, FAR, OUTSIDE = "0.4 0.35 0.5", "0.45 0.25 0.35", "0.3 -0.5 0.45", "1.5 0 0.3"
 DRAGGED = "0.3 -0.55 0.35"  # 0.78 m from the first run's goal: a run of seconds to drag in
 VIEWPORT = (1280, 800)  # px; the 3D canvas fills the page, the panel floats over it
 # The dashboard's initial camera (apps/dashboard/scene.py) and viser's default field of view:
