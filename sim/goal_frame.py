@@ -65,14 +65,12 @@ class GoalFrame:
     _r: np.ndarray = field(init=False, repr=False)
     _r_conj: np.ndarray = field(init=False, repr=False)
     _offset: np.ndarray = field(init=False, repr=False)
-    _q_star: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         r = quat.multiply(self.attractor[3:], quat.conjugate(self.goal[3:]))
         object.__setattr__(self, "_r", r)
         object.__setattr__(self, "_r_conj", quat.conjugate(r))
         object.__setattr__(self, "_offset", self.attractor[:3] - self.goal[:3])
-        object.__setattr__(self, "_q_star", np.ascontiguousarray(self.attractor[3:]))
 
     def query(self, position: np.ndarray, orientation: np.ndarray,
               near: np.ndarray | None = None) -> SkillQuery:
@@ -81,6 +79,6 @@ class GoalFrame:
         in this frame, or of q* when there is none."""
         p = _kernel.vector(position, 3, "a tool position")
         q = _kernel.vector(orientation, 4, "a tool quaternion")
-        near = self._q_star if near is None else _kernel.vector(near, 4, "a hemisphere")
+        near = _kernel.vector(self.attractor[3:] if near is None else near, 4, "a hemisphere")
         state, sign = _kernel.skill_state(p, q, self._offset, self._r, near)
         return SkillQuery(state, self._r_conj, sign, q.copy())
