@@ -187,6 +187,10 @@ class Goals:
     def result(self, query: zenoh.Query) -> dict:
         goal = self._goal(query)
         msg = decode(payload_of(query)) if query.payload is not None else {}
+        if goal.result is None and goal.executor.status.terminal:
+            # the tick that ended it is still storing its result and records (`_finish`):
+            # answered now, a terminal status would come without them
+            self._call(lambda: None)
         out = dict(goal.result) if goal.result is not None else self._summary(goal)
         if msg.get("records") and goal.result is not None:
             out["records"] = goal.records
