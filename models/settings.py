@@ -50,6 +50,10 @@ class TrainSettings:
     samples_per_demo: int | None = _setting(
         100, optional(int_in(2, 100_000)),
         "subsample each demonstration evenly to at most this many samples (None: all)")
+    batch_size: int | None = _setting(
+        None, optional(int_in(1, 10_000_000)),
+        "samples in each epoch's Adam step, drawn at random from the (subsampled) samples "
+        "every epoch (None, or at least the samples: all of them, full batch)")
     goal_tol: float | None = _setting(
         None, optional(number_in(0, 100.0)),
         "largest distance of a demonstration's end from the common goal "

@@ -1,8 +1,8 @@
 """``train``: demonstrations on a manifold -> a trained RSDS (or baseline) model.
 
 Velocity regression (paper section 4.1): the mean squared ambient-coordinate error of the
-velocity over all (subsampled) samples, full batch, Adam (lr 1e-3, x0.1 after 1000 of 2000
-epochs by default); optionally joined by a trajectory loss (``rollout_loss``) or a far-field
+velocity over all (subsampled) samples, full batch (or ``batch_size`` random samples an
+epoch), Adam (lr 1e-3, x0.1 after 1000 of 2000 epochs by default); optionally joined by a trajectory loss (``rollout_loss``) or a far-field
 prior (``far_field``), both off by default.  A loss that stays far above the best so far
 goes back to the best epoch (``_Rollback``).  Every setting is a field of
 ``TrainSettings``.
@@ -131,6 +131,7 @@ def _metadata(s: TrainSettings, manifold, n_demos: int, n_samples: int, digest: 
         "compile_steps": s.compile_steps,
         "n_demos": n_demos,
         "n_train_samples": n_samples,
+        "batch_size": s.batch_size,
         "data_sha256": digest,
         "loss_history": history,
         "final_loss": history[-1] if history else None,
@@ -215,11 +216,12 @@ def _speed_loss(v: torch.Tensor, vs: torch.Tensor) -> torch.Tensor:
 
 
 def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback):
-    """Full-batch Adam on the velocity MSE, joined after ``rollout_start`` of the epochs by
-    the trajectory loss (``windows``) and from the start by the far-field prior (``far``;
-    either None: off): (loss history, stopped early by the callback, the last epoch's loss
-    parts, the epochs rolled back)."""
+    """Adam on the velocity MSE, full batch or ``batch_size`` samples an epoch, joined after
+    ``rollout_start`` of the epochs by the trajectory loss (``windows``) and from the start by
+    the far-field prior (``far``; either None: off): (loss history, stopped early by the
+    callback, the last epoch's loss parts, the epochs rolled back)."""
     first_rollout = int(s.rollout_start * s.epochs)
+    batches = _batches(xs.shape[0], s)
     parts: dict = {}
     opt = torch.optim.Adam(model.parameters(), lr=s.lr)
     sched = _scheduler(opt, s)
@@ -236,7 +238,11 @@ def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback
             weight = s.rollout_weight if epoch >= first_rollout else 0.0
             if guard is not None and weight and epoch == first_rollout:
                 guard.objective_changed()
-            loss, parts = _objective(model, xs, vs, windows, far, s, weight)
+            if batches is None:
+                loss, parts = _objective(model, xs, vs, windows, far, s, weight)
+            else:
+                rows = next(batches)
+                loss, parts = _objective(model, xs[rows], vs[rows], windows, far, s, weight)
             value = loss.item()
             if guard is None or not guard.rolled_back(epoch, value):
                 if not math.isfinite(value):
@@ -305,6 +311,26 @@ class _Rollback:
         self.above = 0
         self.epochs.append(epoch)
         return True
+
+
+def _batches(n: int, s: TrainSettings):
+    """The rows of each epoch's mini-batch (None: full batch).  Why: an epoch's cost is mostly
+    its count of small ops, so half the samples cost about 0.7x of all of them, but a fit on
+    every 20th sample of a demonstration generalises worse than on every 10th (GShape:
+    held-out DTWD 0.10 against 0.066 at the paper's settings; docs/results.md).  A random half
+    of the denser samples each epoch costs the sparser epoch and sees all of them.  The rows
+    are a random permutation's first batch_size, from their own generator (seeded by the
+    seed), so the k-means and the invertibility probe draw what they draw without it; a fixed
+    batch size keeps the compiled chart steps' shapes static."""
+    if s.batch_size is None or s.batch_size >= n:
+        return None
+    g = torch.Generator().manual_seed(s.seed + 0x5EED)
+
+    def rows():
+        while True:
+            yield torch.randperm(n, generator=g)[:s.batch_size]
+
+    return rows()
 
 
 def _epochs(guard: _Rollback | None) -> list[int]:

@@ -86,6 +86,30 @@ def test_cosine_lr_schedule(demos):
         train(demos, S2, lr_schedule="linear", **FAST)
 
 
+def test_mini_batches_draw_their_own_rows_and_a_whole_one_is_the_full_batch(demos):
+    """batch_size at least the samples is the full batch, bit for bit; a smaller one trains on
+    other rows each epoch (another history, the same again for the same seed) and is
+    recorded; the invertibility probe after training draws what it drew without it."""
+    full = train(demos, S2, **FAST)
+    whole = train(demos, S2, batch_size=10_000, **FAST)
+    assert whole.metadata["loss_history"] == full.metadata["loss_history"]
+    n = full.metadata["n_train_samples"]
+    a = train(demos, S2, batch_size=n - 1, **FAST)
+    b = train(demos, S2, batch_size=n - 1, **FAST)
+    other = train(demos, S2, batch_size=n - 1, seed=1, **FAST)
+    history = a.metadata["loss_history"]
+    assert history == b.metadata["loss_history"]
+    assert history != full.metadata["loss_history"] != other.metadata["loss_history"]
+    assert a.metadata["batch_size"] == n - 1 and full.metadata["batch_size"] is None
+    assert a.metadata["n_train_samples"] == n
+    # the first epoch's loss is the same untrained model's MSE, on n - 1 of the n rows
+    assert history[0] != full.metadata["loss_history"][0]
+    checked = train(demos, S2, batch_size=n - 1, **{**FAST, "check_invertibility": True})
+    assert checked.metadata["max_step_lipschitz"] < 1
+    with pytest.raises(ValueError, match="batch_size"):
+        train(demos, S2, batch_size=0, **FAST)
+
+
 def test_trains_on_r3xs3():
     """Synthetic pose demos: a straight line in R^3 and a rotation about z, to one goal."""
     demos = line_and_turn_demos(3, 50, 0.5)
