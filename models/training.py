@@ -2,10 +2,10 @@
 
 Velocity regression (paper section 4.1): the mean squared ambient-coordinate error of the
 velocity over all (subsampled) samples, full batch (or ``batch_size`` random samples an
-epoch), Adam (lr 1e-3, x0.1 after 1000 of 2000 epochs by default); optionally joined by a trajectory loss (``rollout_loss``) or a far-field
-prior (``far_field``), both off by default.  A loss that stays far above the best so far
-goes back to the best epoch (``_Rollback``).  Every setting is a field of
-``TrainSettings``.
+epoch), Adam (lr 1e-3, x0.1 after 1000 of 2000 epochs by default); optionally joined by a
+trajectory loss (``rollout_loss``) or a far-field prior (``far_field``), both off by default.
+A loss that stays far above the best so far goes back to the best epoch (``_Rollback``).
+Every setting is a field of ``TrainSettings``.
 """
 
 from __future__ import annotations
@@ -316,9 +316,11 @@ class _Rollback:
 def _batches(n: int, s: TrainSettings):
     """The rows of each epoch's mini-batch (None: full batch).  Why: an epoch's cost is mostly
     its count of small ops, so half the samples cost about 0.7x of all of them, but a fit on
-    every 20th sample of a demonstration generalises worse than on every 10th (GShape:
-    held-out DTWD 0.10 against 0.066 at the paper's settings; docs/results.md).  A random half
-    of the denser samples each epoch costs the sparser epoch and sees all of them.  The rows
+    every 20th sample of a demonstration can generalise worse than on every 10th (GShape:
+    held-out DTWD 0.10 against 0.066 at the paper's settings).  A random 303 of every 5th
+    sample an epoch costs the sparser epoch and sees them all (GShape 0.055 at 400 epochs);
+    shapes that want a slow full-batch descent (Sshape, Sharpc, Spoon) lose by the noise, so
+    it is off by default (docs/results.md "A fresh paper reference").  The rows
     are a random permutation's first batch_size, from their own generator (seeded by the
     seed), so the k-means and the invertibility probe draw what they draw without it; a fixed
     batch size keeps the compiled chart steps' shapes static."""

@@ -88,8 +88,8 @@ def test_cosine_lr_schedule(demos):
 
 def test_mini_batches_draw_their_own_rows_and_a_whole_one_is_the_full_batch(demos):
     """batch_size at least the samples is the full batch, bit for bit; a smaller one trains on
-    other rows each epoch (another history, the same again for the same seed) and is
-    recorded; the invertibility probe after training draws what it drew without it."""
+    other rows each epoch (another history, the same again for the same seed), is recorded,
+    and its model passes the invertibility check like any other."""
     full = train(demos, S2, **FAST)
     whole = train(demos, S2, batch_size=10_000, **FAST)
     assert whole.metadata["loss_history"] == full.metadata["loss_history"]
