@@ -73,7 +73,8 @@ def parse_config(text: str) -> tuple[str, dict]:
     return name, cfg
 
 
-# the configuration keys above that name TrainSettings fields by other names or types
+# the TrainSettings fields that _settings sets itself (from the configuration's own keys above,
+# or as the study does); a configuration names any other field directly
 _OWN_KEYS = {"epochs", "lr", "lr_decay_epoch", "subsample", "schedule", "lr_decay", "dtype",
              "n_charts", "steps_per_chart", "method", "seed", "samples_per_demo",
              "num_threads", "lr_schedule"}

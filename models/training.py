@@ -221,7 +221,7 @@ def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback
     the far-field prior (``far``; either None: off): (loss history, stopped early by the
     callback, the last epoch's loss parts, the epochs rolled back)."""
     first_rollout = int(s.rollout_start * s.epochs)
-    batches = _batches(xs.shape[0], s)
+    batch_rng = _batch_rng(xs.shape[0], s)
     parts: dict = {}
     opt = torch.optim.Adam(model.parameters(), lr=s.lr)
     sched = _scheduler(opt, s)
@@ -238,11 +238,11 @@ def _fit(model, xs, vs, windows, far, s: TrainSettings, progress: bool, callback
             weight = s.rollout_weight if epoch >= first_rollout else 0.0
             if guard is not None and weight and epoch == first_rollout:
                 guard.objective_changed()
-            if batches is None:
-                loss, parts = _objective(model, xs, vs, windows, far, s, weight)
-            else:
-                rows = next(batches)
-                loss, parts = _objective(model, xs[rows], vs[rows], windows, far, s, weight)
+            bx, bv = xs, vs
+            if batch_rng is not None:  # this epoch's mini-batch: a random permutation's first rows
+                rows = torch.randperm(xs.shape[0], generator=batch_rng)[:s.batch_size]
+                bx, bv = xs[rows], vs[rows]
+            loss, parts = _objective(model, bx, bv, windows, far, s, weight)
             value = loss.item()
             if guard is None or not guard.rolled_back(epoch, value):
                 if not math.isfinite(value):
@@ -313,26 +313,19 @@ class _Rollback:
         return True
 
 
-def _batches(n: int, s: TrainSettings):
-    """The rows of each epoch's mini-batch (None: full batch).  Why: an epoch's cost is mostly
-    its count of small ops, so half the samples cost about 0.7x of all of them, but a fit on
-    every 20th sample of a demonstration can generalise worse than on every 10th (GShape:
-    held-out DTWD 0.10 against 0.066 at the paper's settings).  A random 303 of every 5th
-    sample an epoch costs the sparser epoch and sees them all (GShape 0.055 at 400 epochs);
-    shapes that want a slow full-batch descent (Sshape, Sharpc, Spoon) lose by the noise, so
-    it is off by default (docs/results.md "A fresh paper reference").  The rows
-    are a random permutation's first batch_size, from their own generator (seeded by the
-    seed), so the k-means and the invertibility probe draw what they draw without it; a fixed
-    batch size keeps the compiled chart steps' shapes static."""
+def _batch_rng(n: int, s: TrainSettings) -> torch.Generator | None:
+    """The generator of the epochs' mini-batch rows (None: full batch), seeded by the seed and
+    of its own, so that the k-means and the invertibility probe draw what they draw without
+    it; a fixed batch size keeps the compiled chart steps' shapes static.  Why mini-batches:
+    an epoch's cost is mostly its count of small ops, so half the samples cost about 0.7x of
+    all of them, but a fit on every 20th sample of a demonstration can generalise worse than
+    on every 10th (GShape: held-out DTWD 0.10 against 0.066 at the paper's settings).  A
+    random 303 of every 5th sample an epoch costs the sparser epoch and sees them all (GShape
+    0.055 at 400 epochs); shapes that want a slow full-batch descent (Sshape, Sharpc, Spoon)
+    lose by the noise, so it is off by default (docs/results.md "A fresh paper reference")."""
     if s.batch_size is None or s.batch_size >= n:
         return None
-    g = torch.Generator().manual_seed(s.seed + 0x5EED)
-
-    def rows():
-        while True:
-            yield torch.randperm(n, generator=g)[:s.batch_size]
-
-    return rows()
+    return torch.Generator().manual_seed(s.seed + 0x5EED)
 
 
 def _epochs(guard: _Rollback | None) -> list[int]:
