@@ -33,8 +33,9 @@ from models import RSDS  # noqa: E402
 from models.fast import FastField  # noqa: E402
 from models.manifolds import SPD  # noqa: E402
 
-SIZES = {"S2_w32": (1, 2, 4, 6, 9, 12, 14, 16), "R3xS3_w16": (1, 2, 3, 4, 6, 8, 10),
-         "SPD2_w32": (1, 3, 5, 7, 10, 12)}
+# up to about 170 lanes: the default is about 42 with AVX2 and 112 with AVX-512
+SIZES = {"S2_w32": (1, 2, 4, 6, 9, 14, 21, 28, 37, 56), "R3xS3_w16": (1, 2, 4, 6, 9, 12, 16, 24),
+         "SPD2_w32": (1, 3, 5, 10, 16, 21, 28, 42)}
 
 
 def sweep(model, x: np.ndarray, sizes, rounds: int) -> dict:

@@ -17,15 +17,18 @@ from numba import njit
 from . import _spdn_kernels as spdn
 from ._manifold_kernels import CACHE_WIDTH, SPDN
 from ._mlp_kernels import padded
+from ._simd import VEC
 
 # ip header: n, d, has_flow, n_charts, steps, rk4, U, hidden, P, F, MF, product,
 # centres, OF, project, the chart-step cache's row width, the group size G; then the layouts
 # (flow: ftype, fstart, fsize, fdim; magnitude and output: ftype, fstart, fsize)
 _HEADER = 17
-# MLP lanes a group of states fills (14 states on S^2, 6 on R^3 x S^3, 10 on SPD(2)): batches
-# gained with the group up to about 40 lanes, little beyond (bench/bench_groups.py;
-# docs/performance.md, "Groups of states")
-GROUP_LANES = 42
+# MLP lanes a group of states fills: with AVX2 (16 vector registers of 4 doubles) batches
+# gained with the group up to about 40 lanes, little beyond (14 states on S^2, 6 on R^3 x S^3,
+# 10 on SPD(2)); with AVX-512 (32 of 8) they go on gaining to about 170 (56, 24 and 42 states:
+# R^3 x S^3 about 1.2x over 42 lanes, S^2 and SPD(2) about 1.08x). bench/bench_groups.py;
+# docs/performance.md, "Groups on AVX-512"
+GROUP_LANES = 168 if VEC == 8 else 42
 
 
 def group_size(d: int) -> int:
