@@ -89,7 +89,7 @@ class Goals:
 
     def __init__(self, service: Service, robot: sim.Robot, pacer: sim.Pacer,
                  call: Callable, *, robot_id: str, clock: sim.Clock, query_period: float,
-                 pipeline: bool, pipeline_depth: int = 1, meter=None) -> None:
+                 pipeline: bool, pipeline_depth: int, meter=None) -> None:
         self.service = service
         self.keys = service.keys
         self.robot = robot

@@ -45,11 +45,17 @@ from services.telemetry import LoopMeter, start_publisher, telemetry_enabled
 
 SERVICE = "sim"
 STATE_PERIOD = 0.01  # s: state at 100 Hz
+# lock-step executions: two velocity queries in flight, the command two query periods (2 ms)
+# behind the state. One in flight makes a learned skill's tick the whole round trip (2.7-3.4x
+# real time on a 2-core Zen 5 host); two hide it behind the physics (4.1-4.7x; docs/performance.md
+# "Issue 17 measured again on a Zen 5 host"). Still reproducible: answers are taken in order.
+DEFAULT_PIPELINE_DEPTH = 2
 
 
 class SimService:
     def __init__(self, service: Service, *, robot_id: str, clock: sim.Clock, query_period: float,
-                 gui: bool = False, pipeline: bool = True, pipeline_depth: int = 1):
+                 gui: bool = False, pipeline: bool = True,
+                 pipeline_depth: int = DEFAULT_PIPELINE_DEPTH):
         self.service = service
         self.keys = service.keys
         self.robot_id = robot_id
@@ -194,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
                         default=os.environ.get("RSDS_SIM_CLOCK", sim.Clock.REALTIME.value),
                         help="default clock of executions (a request may choose another)")
     parser.add_argument("--query-period", type=float,
-                        default=float(os.environ.get("RSDS_QUERY_PERIOD", "0.001")),
+                        default=os.environ.get("RSDS_QUERY_PERIOD", "0.001"),
                         help="seconds between velocity queries (default: every 1 ms tick)")
     parser.add_argument("--gui", action="store_true", help="open PyBullet's window")
     parser.add_argument("--no-pipeline", action="store_true",
@@ -202,10 +208,11 @@ def main(argv: list[str] | None = None) -> int:
                              "travels while the physics steps, the command one query period "
                              "behind)")
     parser.add_argument("--pipeline-depth", type=int,
-                        default=int(os.environ.get("RSDS_PIPELINE_DEPTH", "1")),
+                        default=os.environ.get("RSDS_PIPELINE_DEPTH", str(DEFAULT_PIPELINE_DEPTH)),
                         help="lock-step: queries in flight at once, the command that many query "
                              f"periods behind (1-{sim.MAX_PIPELINE_DEPTH}; 2 hides a round trip "
-                             "up to twice the physics' tick; default $RSDS_PIPELINE_DEPTH or 1)")
+                             "up to twice the physics' tick; default $RSDS_PIPELINE_DEPTH or "
+                             f"{DEFAULT_PIPELINE_DEPTH})")
     parser.add_argument("--log-level", default=os.environ.get("RSDS_LOG_LEVEL", "INFO"))
     add_realtime_argument(parser)
     args = parser.parse_args(argv)
