@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +14,7 @@ import pytest
 from clients import InvalidRequest, Pose, SkillClient, SkillNotFound
 from sim import Limits
 
+REPO = Path(__file__).resolve().parents[2]
 STARTUP_TIMEOUT = 90.0  # s
 POSITION_ATOL = 0.01  # m
 ORIENTATION_ATOL = math.radians(2.0)  # rad
@@ -164,6 +168,19 @@ def test_feedback_cancel_and_preemption(stack):
 
 def execute_no_reset(client, goal):
     return client.execute("geodesic", goal, timeout=20.0, clock="realtime")
+
+
+@pytest.mark.parametrize("variable, value, says", [
+    ("RSDS_PIPELINE_DEPTH", "two", "argument --pipeline-depth: invalid int value: 'two'"),
+    ("RSDS_PIPELINE_DEPTH", "9", "--pipeline-depth must be in [1, 4]"),
+    ("RSDS_QUERY_PERIOD", "fast", "argument --query-period: invalid float value: 'fast'"),
+])
+def test_a_bad_setting_in_the_environment_is_a_usage_error(zenoh_env, variable, value, says):
+    env = dict(zenoh_env, **{variable: value})
+    out = subprocess.run([sys.executable, "-m", "apps.cli", "serve", "sim"], cwd=REPO, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and says in out.stderr, out.stderr[-2000:]
+    assert "Traceback" not in out.stderr
 
 
 def test_camera_snapshot(stack):
