@@ -23,6 +23,8 @@ BENCHES = {
     "sim_loop": ["bench_sim_loop.py"],
     "lockstep_zenoh_grasp": ["bench_lockstep_zenoh.py", "--skill", "grasp"],
     "lockstep_zenoh_geodesic": ["bench_lockstep_zenoh.py", "--skill", "geodesic"],
+    # lock-step executions through the simulator service, by pipeline depth
+    "service_lockstep_grasp": ["bench_lockstep_service.py", "--skill", "grasp"],
     # the same under SCHED_FIFO (client and services; needs root or CAP_SYS_NICE, else it
     # reports realtime_priority 0 and measures normal scheduling)
     "zenoh_rtt_geodesic_rt": ["bench_zenoh_rtt.py", "--skill", "geodesic", *RT],
@@ -34,7 +36,8 @@ BENCHES = {
 }
 QUICK = {**{k: ["--seconds", "2"] for k in BENCHES if k.startswith("zenoh_rtt")},
          "zenoh_runtime": ["--seconds", "1", "--rounds", "1"],
-         **{k: ["--ticks", "1000", "--repeats", "1"] for k in BENCHES if k.startswith("lockstep")}}
+         **{k: ["--ticks", "1000", "--repeats", "1"] for k in BENCHES if k.startswith("lockstep")},
+         "service_lockstep_grasp": ["--rounds", "1", "--runs", "1", "--depths", "2"]}
 
 
 def main(argv=None) -> int:
