@@ -33,7 +33,7 @@ from models import RSDS  # noqa: E402
 from models.fast import FastField  # noqa: E402
 from models.manifolds import SPD  # noqa: E402
 
-# up to about 170 lanes: the default is about 42 with AVX2 and 112 with AVX-512
+# up to about 170 lanes: the default is about 42 with AVX2 and 168 with AVX-512
 SIZES = {"S2_w32": (1, 2, 4, 6, 9, 14, 21, 28, 37, 56), "R3xS3_w16": (1, 2, 4, 6, 9, 12, 16, 24),
          "SPD2_w32": (1, 3, 5, 10, 16, 21, 28, 42)}
 

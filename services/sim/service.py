@@ -46,9 +46,10 @@ from services.telemetry import LoopMeter, start_publisher, telemetry_enabled
 SERVICE = "sim"
 STATE_PERIOD = 0.01  # s: state at 100 Hz
 # lock-step executions: two velocity queries in flight, the command two query periods (2 ms)
-# behind the state. One in flight makes a learned skill's tick the whole round trip (2.7-3.4x
-# real time on a 2-core Zen 5 host); two hide it behind the physics (4.1-4.7x; docs/performance.md
-# "Issue 17 measured again on a Zen 5 host"). Still reproducible: answers are taken in order.
+# behind the state. With one in flight a learned skill's tick is the whole round trip; two
+# hide it behind the physics (a 2-core Zen 5 host: the loop 2.7-3.4x -> 4.1-4.7x real time,
+# executions through the services 2.7x -> 3.4x; docs/performance.md "Issue 17 measured again
+# on a Zen 5 host"). Still reproducible: the answers are taken in the order asked.
 DEFAULT_PIPELINE_DEPTH = 2
 
 
@@ -204,9 +205,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="seconds between velocity queries (default: every 1 ms tick)")
     parser.add_argument("--gui", action="store_true", help="open PyBullet's window")
     parser.add_argument("--no-pipeline", action="store_true",
-                        help="lock-step: wait for each answer before stepping (default: the query "
-                             "travels while the physics steps, the command one query period "
-                             "behind)")
+                        help="lock-step: wait for each answer before stepping (default: the "
+                             "queries travel while the physics steps, the command "
+                             "--pipeline-depth query periods behind)")
     parser.add_argument("--pipeline-depth", type=int,
                         default=os.environ.get("RSDS_PIPELINE_DEPTH", str(DEFAULT_PIPELINE_DEPTH)),
                         help="lock-step: queries in flight at once, the command that many query "
