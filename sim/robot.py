@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from . import _impedance_kernel, _pose_kernel
 from .impedance import CartesianImpedance, Gains
 from .reference import Limits, ReferenceStatus, TwistReference
 from .world import HOME_JOINTS, RobotState, Simulation
@@ -51,6 +52,11 @@ class Robot:
         self._still = 0  # ticks in a row that found the robot at rest (see `hold`)
         self._still_state = None  # the state those ticks left; any other step replaces it
         self.reset(self.home_joints)
+        # the compiled kernels now, not in the first tick that needs them: numba's first call
+        # in a process takes about 0.4 s even from its cache, which stalled the first
+        # execution of a simulator service (docs/performance.md, "Issue 17 measured again")
+        _impedance_kernel.warm_up()
+        _pose_kernel.warm_up()
 
     @property
     def time_step(self) -> float:

@@ -129,3 +129,22 @@ def test_the_compiled_callers_refuse_wrong_shapes_rather_than_read_past_them():
     asked = frame.query([0, 0, 0], [0, 0, 0, 1])
     np.testing.assert_array_equal(asked.state, [0, 0, 0, 0, 0, 0, 1.0])
     assert goal_errors([0, 0, 1], [0, 0, 0, 1], np.array([0, 0, 0, 0, 0, 0, 1.0]))[0] == 1.0
+
+
+def test_a_robot_loads_the_compiled_kernels_when_it_is_made():
+    """Numba's first call in a process takes about 0.4 s even from its cache: a Robot takes it
+    when made, so that no tick does (the first execution of a simulator service stalled)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    probe = ("from sim import Simulation, Robot, _impedance_kernel as ik, _pose_kernel as pk\n"
+             "with Simulation() as world:\n"
+             "    Robot(world)\n"
+             "    fns = (pk.clip_twist, pk.integrate, pk.follow, pk.pose_errors, ik.law,\n"
+             "           ik.limit)\n"
+             "    print(min(len(f.signatures) for f in fns))\n")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         timeout=300, cwd=Path(__file__).resolve().parents[2])
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert int(out.stdout.strip().splitlines()[-1]) >= 1
