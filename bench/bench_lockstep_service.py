@@ -26,6 +26,7 @@ import numpy as np
 from _stack import cpu_seconds, private_stack
 
 from clients import Pose, SkillClient
+from sim import MAX_PIPELINE_DEPTH
 
 GOALS = [Pose((0.45, 0.2, 0.35), (1.0, 0.0, 0.0, 0.0)),
          Pose((0.5, -0.15, 0.3), (1.0, 0.0, 0.0, 0.0))]
@@ -61,8 +62,9 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--runs", type=int, default=3, help="executions per depth and round")
     args = p.parse_args(argv)
-    if args.rounds < 1 or args.runs < 1 or not all(1 <= d <= 4 for d in args.depths):
-        p.error("--rounds and --runs at least 1, --depths in [1, 4]")
+    if args.rounds < 1 or args.runs < 1 or not all(1 <= d <= MAX_PIPELINE_DEPTH
+                                                   for d in args.depths):
+        p.error(f"--rounds and --runs at least 1, --depths in [1, {MAX_PIPELINE_DEPTH}]")
     load = [round(v, 2) for v in os.getloadavg()]
     runs: dict[int, list[dict]] = {d: [] for d in args.depths}
     for _ in range(args.rounds):

@@ -8,6 +8,7 @@ target twist, until the robot is at rest, and then only the clock's step (see `h
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import cache
 
 import numpy as np
 
@@ -27,6 +28,16 @@ REST_TICKS = 100
 _DEFAULT_GAINS = Gains()  # frozen dataclasses, so one instance serves every default
 _DEFAULT_LIMITS = Limits()
 
+
+
+@cache
+def _load_kernels() -> None:
+    """The compiled kernels, once a process, when the first Robot is made rather than in the
+    first tick that needs them: numba's first call in a process takes about 0.4 s even from its
+    cache, which stalled the first execution of a simulator service (docs/performance.md,
+    "Issue 17 measured again on a Zen 5 host")."""
+    _impedance_kernel.warm_up()
+    _pose_kernel.warm_up()
 
 class Robot:
     """The simulated Panda under Cartesian impedance with a jerk-limited twist reference.
@@ -52,11 +63,7 @@ class Robot:
         self._still = 0  # ticks in a row that found the robot at rest (see `hold`)
         self._still_state = None  # the state those ticks left; any other step replaces it
         self.reset(self.home_joints)
-        # the compiled kernels now, not in the first tick that needs them: numba's first call
-        # in a process takes about 0.4 s even from its cache, which stalled the first
-        # execution of a simulator service (docs/performance.md, "Issue 17 measured again")
-        _impedance_kernel.warm_up()
-        _pose_kernel.warm_up()
+        _load_kernels()
 
     @property
     def time_step(self) -> float:

@@ -6,15 +6,14 @@ import math
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from clients import InvalidRequest, Pose, SkillClient, SkillNotFound
 from sim import Limits
+from tests.conftest import REPO
 
-REPO = Path(__file__).resolve().parents[2]
 STARTUP_TIMEOUT = 90.0  # s
 POSITION_ATOL = 0.01  # m
 ORIENTATION_ATOL = math.radians(2.0)  # rad

@@ -5,6 +5,8 @@ large angles, both hemispheres, the follow windows acting and not."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -14,6 +16,7 @@ from sim import quaternion as quat
 from sim.goal import goal_errors
 from sim.goal_frame import GoalFrame
 from sim.reference import Limits, TwistReference
+from tests.conftest import REPO
 
 RNG = np.random.default_rng(7)
 
@@ -134,10 +137,6 @@ def test_the_compiled_callers_refuse_wrong_shapes_rather_than_read_past_them():
 def test_a_robot_loads_the_compiled_kernels_when_it_is_made():
     """Numba's first call in a process takes about 0.4 s even from its cache: a Robot takes it
     when made, so that no tick does (the first execution of a simulator service stalled)."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
     probe = ("from sim import Simulation, Robot, _impedance_kernel as ik, _pose_kernel as pk\n"
              "with Simulation() as world:\n"
              "    Robot(world)\n"
@@ -145,6 +144,6 @@ def test_a_robot_loads_the_compiled_kernels_when_it_is_made():
              "           ik.limit)\n"
              "    print(min(len(f.signatures) for f in fns))\n")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                         timeout=300, cwd=Path(__file__).resolve().parents[2])
+                         timeout=300, cwd=REPO)
     assert out.returncode == 0, out.stderr[-2000:]
     assert int(out.stdout.strip().splitlines()[-1]) >= 1
